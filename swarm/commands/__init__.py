@@ -1,0 +1,1 @@
+"""Subcommands of the `swarm` CLI, one module each (discovered by `swarm.cli`)."""
