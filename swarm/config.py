@@ -1,0 +1,479 @@
+"""Scenario files: load, validate, and turn into dataclasses.
+
+Every rejection is a :class:`~swarm.errors.ConfigError` with one line naming the file and the
+field (``formation.edges[3]``) and what is wrong. The loader is extensible: later parts of the
+ground station register their own top-level sections with :func:`register_section`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import yaml
+
+from swarm.errors import ConfigError
+from swarm.formation import Formation, complete_edges, edge_lengths, realize_distances, rigidity_report
+from swarm.rotations import quat_normalize, random_quats
+
+#: Leaders' initial positions must realise the desired leader-leader distances within
+#: LEADER_TOL_ABS + LEADER_TOL_REL * l* (metres): the law never acts on those edges.
+LEADER_TOL_ABS = 1e-3
+LEADER_TOL_REL = 1e-3
+#: Two agents closer than this (metres) count as coincident.
+COINCIDENT_TOL = 1e-6
+#: Distances no configuration realises: max edge-length residual above this (metres).
+REALIZE_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class ControlGains:
+    """Gains of the FTISS law (eq. 18). alpha = 1 and ke = 0 are the paper's baselines."""
+
+    kp: float
+    ke: float
+    alpha: float
+    v_max: float | None = None  # optional command limit (m/s), used when flying
+
+
+@dataclass(frozen=True)
+class LeaderSegment:
+    t_from: float
+    velocity: np.ndarray  # (3,) world frame, m/s
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    model: str
+    duration: float
+    dt: float
+    initial: np.ndarray  # (n, 3) world positions
+    disturbance: np.ndarray  # (n, 3) world frame, m/s (zero rows for leaders)
+    local_frames: np.ndarray  # (n, 4) quaternions local -> world (identity for leaders)
+    local_frames_spec: Any
+    seed: int
+    sample_dt: float = 0.01
+
+
+@dataclass
+class Scenario:
+    name: str
+    path: Path
+    formation: Formation
+    control: ControlGains
+    leaders_motion: list[LeaderSegment]
+    simulation: SimulationConfig | None
+    sections: dict[str, Any] = field(default_factory=dict)  # registered extension sections
+    raw: dict[str, Any] = field(default_factory=dict)
+
+    def leader_velocity(self, t: float) -> np.ndarray:
+        """The leaders' common planned velocity at time t (piecewise constant, world frame)."""
+        v = np.zeros(3)
+        for seg in self.leaders_motion:
+            if t >= seg.t_from:
+                v = seg.velocity
+        return v
+
+
+# --- extension sections -------------------------------------------------------------------
+
+_SECTIONS: dict[str, Callable[[Any, "Ctx", dict[str, Any]], Any]] = {}
+
+
+def register_section(name: str, parser: Callable[[Any, "Ctx", dict[str, Any]], Any]) -> None:
+    """Let a later module own a top-level section; ``parser(value, ctx, raw)`` returns its object."""
+    _SECTIONS[name] = parser
+
+
+# --- helpers ------------------------------------------------------------------------------
+
+
+class Ctx:
+    """Where we are in the file, for error messages."""
+
+    def __init__(self, path: Path | str):
+        self.path = str(path)
+
+    def fail(self, where: str, what: str) -> ConfigError:
+        return ConfigError(f"{self.path}: {where}: {what}")
+
+
+def check_keys(ctx: Ctx, where: str, obj: Any, required: set[str], optional: set[str] = frozenset()) -> dict:
+    if not isinstance(obj, dict):
+        raise ctx.fail(where, f"expected a mapping, got {type(obj).__name__}")
+    keys = {str(k) for k in obj}
+    unknown = sorted(keys - required - set(optional))
+    if unknown:
+        allowed = ", ".join(sorted(required | set(optional)))
+        raise ctx.fail(where, f"unknown key(s) {', '.join(unknown)} (allowed: {allowed})")
+    missing = sorted(required - keys)
+    if missing:
+        raise ctx.fail(where, f"missing key(s) {', '.join(missing)}")
+    return {str(k): v for k, v in obj.items()}
+
+
+def as_float(ctx: Ctx, where: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ctx.fail(where, f"expected a number, got {v!r}")
+    x = float(v)
+    if not np.isfinite(x):
+        raise ctx.fail(where, f"expected a finite number, got {v!r}")
+    return x
+
+
+def positive(ctx: Ctx, where: str, v: Any) -> float:
+    x = as_float(ctx, where, v)
+    if x <= 0:
+        raise ctx.fail(where, f"must be > 0, got {v!r}")
+    return x
+
+
+def as_vector(ctx: Ctx, where: str, v: Any, sizes: tuple[int, ...] = (3,)) -> np.ndarray:
+    if not isinstance(v, (list, tuple)) or len(v) not in sizes:
+        raise ctx.fail(where, f"expected a list of {' or '.join(map(str, sizes))} numbers, got {v!r}")
+    return np.array([as_float(ctx, f"{where}[{k}]", x) for k, x in enumerate(v)])
+
+
+def agent_id(ctx: Ctx, where: str, v: Any) -> str:
+    if isinstance(v, bool) or not isinstance(v, (int, str)) or (isinstance(v, str) and not v.strip()):
+        raise ctx.fail(where, f"agent ids are integers or names, got {v!r}")
+    return str(v).strip()
+
+
+def _load_yaml(path: Path) -> Any:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        if mark is not None:
+            raise ConfigError(f"{path}:{mark.line + 1}:{mark.column + 1}: YAML syntax error: {problem}") from None
+        raise ConfigError(f"{path}: YAML syntax error: {problem}") from None
+
+
+# --- the sections -------------------------------------------------------------------------
+
+TOP_REQUIRED = {"name", "formation", "control"}
+TOP_OPTIONAL = {"leaders_motion", "simulation"}
+
+
+def load_scenario(path: str | Path, *, require_simulation: bool = False) -> Scenario:
+    """Read and validate a scenario file; raise ConfigError with one clear line on any problem."""
+    path = Path(path)
+    ctx = Ctx(path)
+    raw = _load_yaml(path)
+    if raw is None:
+        raise ctx.fail("top level", "the file is empty")
+    top = check_keys(ctx, "top level", raw, TOP_REQUIRED, TOP_OPTIONAL | set(_SECTIONS))
+    name = top["name"]
+    if not isinstance(name, (str, int)) or not str(name).strip():
+        raise ctx.fail("name", f"expected a non-empty string, got {name!r}")
+    formation = parse_formation(ctx, top["formation"])
+    control = parse_control(ctx, top["control"])
+    motion = parse_leaders_motion(ctx, top.get("leaders_motion"))
+    sim = None
+    if "simulation" in top:
+        sim = parse_simulation(ctx, top["simulation"], formation)
+    elif require_simulation:
+        raise ctx.fail("top level", "missing key(s) simulation")
+    scenario = Scenario(
+        name=str(name), path=path, formation=formation, control=control, leaders_motion=motion, simulation=sim, raw=top
+    )
+    for key, parser in _SECTIONS.items():
+        if key in top:
+            scenario.sections[key] = parser(top[key], ctx, top)
+    return scenario
+
+
+def parse_formation(ctx: Ctx, obj: Any) -> Formation:
+    f = check_keys(ctx, "formation", obj, {"dimension", "rho", "agents", "leaders", "edges", "desired"})
+    dim = f["dimension"]
+    if dim not in (2, 3) or isinstance(dim, bool):
+        raise ctx.fail("formation.dimension", f"must be 2 or 3, got {dim!r}")
+    rho = positive(ctx, "formation.rho", f["rho"])
+
+    agents = f["agents"]
+    if not isinstance(agents, list) or not agents:
+        raise ctx.fail("formation.agents", "expected a non-empty list of agent ids")
+    ids = [agent_id(ctx, f"formation.agents[{k}]", a) for k, a in enumerate(agents)]
+    seen: set[str] = set()
+    for k, a in enumerate(ids):
+        if a in seen:
+            raise ctx.fail(f"formation.agents[{k}]", f"agent {a} is listed twice")
+        seen.add(a)
+    index = {a: k for k, a in enumerate(ids)}
+
+    def lookup(where: str, v: Any) -> int:
+        a = agent_id(ctx, where, v)
+        if a not in index:
+            raise ctx.fail(where, f"unknown agent {a} (agents: {', '.join(ids)})")
+        return index[a]
+
+    leaders_raw = f["leaders"]
+    if not isinstance(leaders_raw, list):
+        raise ctx.fail("formation.leaders", "expected a list of agent ids")
+    leaders = [lookup(f"formation.leaders[{k}]", a) for k, a in enumerate(leaders_raw)]
+    if len(set(leaders)) != len(leaders):
+        raise ctx.fail("formation.leaders", "a leader is listed twice")
+    if len(leaders) < 2:
+        raise ctx.fail("formation.leaders", f"at least two leaders are needed, got {len(leaders)}")
+    followers = [k for k in range(len(ids)) if k not in set(leaders)]
+    if not followers:
+        raise ctx.fail("formation.leaders", "every agent is a leader: there is no follower to control")
+
+    e = f["edges"]
+    if e == "complete":
+        edges = complete_edges(len(ids))
+    elif isinstance(e, list) and e:
+        pairs = []
+        seen_e: dict[frozenset, int] = {}
+        for k, pair in enumerate(e):
+            where = f"formation.edges[{k}]"
+            if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+                raise ctx.fail(where, f"expected a pair [i, j], got {pair!r}")
+            i, j = lookup(where, pair[0]), lookup(where, pair[1])
+            if i == j:
+                raise ctx.fail(where, f"self-loop on agent {ids[i]}")
+            key = frozenset((i, j))
+            if key in seen_e:
+                raise ctx.fail(where, f"duplicate edge {ids[i]}-{ids[j]} (same as formation.edges[{seen_e[key]}])")
+            seen_e[key] = k
+            pairs.append((i, j))
+        edges = np.array(pairs, dtype=np.int64)
+    else:
+        raise ctx.fail("formation.edges", f"expected 'complete' or a non-empty list of pairs, got {e!r}")
+
+    des = check_keys(ctx, "formation.desired", f["desired"], set(), {"shape", "distances"})
+    if ("shape" in des) == ("distances" in des):
+        raise ctx.fail("formation.desired", "give exactly one of shape or distances")
+    if "shape" in des:
+        shape_raw = des["shape"]
+        if not isinstance(shape_raw, dict):
+            raise ctx.fail("formation.desired.shape", "expected a mapping {agent id: position}")
+        shape = np.zeros((len(ids), dim))
+        given = set()
+        for key, v in shape_raw.items():
+            k = lookup(f"formation.desired.shape.{key}", key)
+            vec = as_vector(ctx, f"formation.desired.shape.{key}", v, (2, 3) if dim == 2 else (3,))
+            if dim == 2 and vec.size == 3 and abs(vec[2]) > 0:
+                pass  # only the horizontal distances matter in 2D; the shape is projected
+            shape[k] = vec[:dim]
+            given.add(k)
+        missing = [ids[k] for k in range(len(ids)) if k not in given]
+        if missing:
+            raise ctx.fail("formation.desired.shape", f"no position for agent(s) {', '.join(missing)}")
+        _no_coincident(ctx, "formation.desired.shape", shape, ids)
+        distances = edge_lengths(shape, edges)
+    else:
+        dist_raw = des["distances"]
+        if not isinstance(dist_raw, dict):
+            raise ctx.fail("formation.desired.distances", "expected a mapping {'i-j': distance}")
+        table: dict[frozenset, float] = {}
+        for key, v in dist_raw.items():
+            where = f"formation.desired.distances.{key}"
+            parts = str(key).split("-")
+            if len(parts) != 2:
+                raise ctx.fail(where, "keys are 'i-j' with two agent ids")
+            i, j = lookup(where, parts[0]), lookup(where, parts[1])
+            table[frozenset((i, j))] = positive(ctx, where, v)
+        unknown = [k for k in table if k not in {frozenset(map(int, p)) for p in edges}]
+        if unknown:
+            i, j = sorted(unknown[0])
+            raise ctx.fail("formation.desired.distances", f"{ids[i]}-{ids[j]} is not an edge of the graph")
+        missing = [f"{ids[i]}-{ids[j]}" for i, j in edges if frozenset((int(i), int(j))) not in table]
+        if missing:
+            raise ctx.fail("formation.desired.distances", f"no distance for edge(s) {', '.join(missing)}")
+        distances = np.array([table[frozenset((int(i), int(j)))] for i, j in edges])
+        shape, residual = realize_distances(len(ids), dim, edges, distances)
+        if residual > REALIZE_TOL * max(1.0, float(distances.max())):
+            raise ctx.fail(
+                "formation.desired.distances",
+                f"no configuration in R^{dim} realises these distances (best least-squares residual {residual:.3g} m)",
+            )
+
+    if dim == 3:
+        bad = np.flatnonzero(distances <= 2 * rho)
+        if bad.size:
+            k = int(bad[0])
+            i, j = edges[k]
+            raise ctx.fail(
+                "formation.desired",
+                f"edge {ids[i]}-{ids[j]}: desired distance {distances[k]:.4g} m must exceed 2 r_c = {2 * rho:.4g} m "
+                "(the elevation angle must stay in (0, pi/3), eq. 8)",
+            )
+
+    formation = Formation(
+        ids=tuple(ids),
+        leaders=np.array(leaders, dtype=np.int64),
+        followers=np.array(followers, dtype=np.int64),
+        dimension=dim,
+        rho=rho,
+        edges=edges,
+        desired_distances=distances,
+        desired_shape=shape,
+    )
+    rep = rigidity_report(formation)
+    if not rep.rigid:
+        raise ctx.fail(
+            "formation",
+            f"the desired formation is not infinitesimally elevation-angle rigid: rank R_E = {rep.rank}, "
+            f"Lemma 1 needs {rep.rank_required} (n={rep.n}, d={rep.d}, m={rep.m})",
+        )
+    return formation
+
+
+def _no_coincident(ctx: Ctx, where: str, p: np.ndarray, ids: list[str]) -> None:
+    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
+    d[np.diag_indices(len(p))] = np.inf
+    i, j = np.unravel_index(np.argmin(d), d.shape)
+    if d[i, j] < COINCIDENT_TOL:
+        raise ctx.fail(where, f"agents {ids[min(i, j)]} and {ids[max(i, j)]} are at the same position")
+
+
+def parse_control(ctx: Ctx, obj: Any) -> ControlGains:
+    c = check_keys(ctx, "control", obj, {"kp", "ke", "alpha"}, {"v_max"})
+    kp = positive(ctx, "control.kp", c["kp"])
+    ke = as_float(ctx, "control.ke", c["ke"])
+    if ke < 0:
+        raise ctx.fail("control.ke", f"must be >= 0 (0 disables the disturbance estimate), got {c['ke']!r}")
+    alpha = as_float(ctx, "control.alpha", c["alpha"])
+    if not 0 < alpha <= 1:
+        raise ctx.fail("control.alpha", f"must be in (0, 1] (1 is the linear baseline), got {c['alpha']!r}")
+    v_max = c.get("v_max")
+    if v_max is not None:
+        v_max = positive(ctx, "control.v_max", v_max)
+    return ControlGains(kp=kp, ke=ke, alpha=alpha, v_max=v_max)
+
+
+def parse_leaders_motion(ctx: Ctx, obj: Any) -> list[LeaderSegment]:
+    if obj is None:
+        return []
+    if not isinstance(obj, list):
+        raise ctx.fail("leaders_motion", "expected a list of {from, velocity} segments")
+    segs: list[LeaderSegment] = []
+    for k, s in enumerate(obj):
+        where = f"leaders_motion[{k}]"
+        s = check_keys(ctx, where, s, {"from", "velocity"})
+        t0 = as_float(ctx, f"{where}.from", s["from"])
+        if t0 < 0:
+            raise ctx.fail(f"{where}.from", f"must be >= 0, got {s['from']!r}")
+        if segs and t0 <= segs[-1].t_from:
+            raise ctx.fail(f"{where}.from", "segments must be in increasing time order")
+        segs.append(LeaderSegment(t_from=t0, velocity=as_vector(ctx, f"{where}.velocity", s["velocity"])))
+    return segs
+
+
+def parse_simulation(ctx: Ctx, obj: Any, formation: Formation) -> SimulationConfig:
+    s = check_keys(
+        ctx,
+        "simulation",
+        obj,
+        {"model", "duration", "dt", "initial"},
+        {"disturbance", "local_frames", "seed", "sample_dt"},
+    )
+    model = s["model"]
+    if model != "kinematic":
+        raise ctx.fail("simulation.model", f"unknown model {model!r} (known: kinematic)")
+    duration = positive(ctx, "simulation.duration", s["duration"])
+    dt = positive(ctx, "simulation.dt", s["dt"])
+    if dt > duration:
+        raise ctx.fail("simulation.dt", f"dt {dt} is longer than the duration {duration}")
+    sample_dt = positive(ctx, "simulation.sample_dt", s.get("sample_dt", 0.01))
+    seed = s.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ctx.fail("simulation.seed", f"expected a non-negative integer, got {seed!r}")
+    ids = list(formation.ids)
+    index = {a: k for k, a in enumerate(ids)}
+    n = len(ids)
+
+    def per_agent(where: str, mapping: Any, size: tuple[int, ...]) -> dict[int, np.ndarray]:
+        if not isinstance(mapping, dict):
+            raise ctx.fail(where, "expected a mapping {agent id: vector}")
+        out = {}
+        for key, v in mapping.items():
+            a = agent_id(ctx, f"{where}.{key}", key)
+            if a not in index:
+                raise ctx.fail(f"{where}.{key}", f"unknown agent {a} (agents: {', '.join(ids)})")
+            out[index[a]] = as_vector(ctx, f"{where}.{key}", v, size)
+        return out
+
+    init = per_agent("simulation.initial", s["initial"], (2, 3) if formation.dimension == 2 else (3,))
+    missing = [ids[k] for k in range(n) if k not in init]
+    if missing:
+        raise ctx.fail("simulation.initial", f"no initial position for agent(s) {', '.join(missing)}")
+    initial = np.zeros((n, 3))
+    for k, v in init.items():
+        initial[k, : v.size] = v
+    d = formation.dimension
+    _no_coincident(ctx, "simulation.initial", initial[:, :d], ids)
+
+    # Leader-leader distances are never acted on by the law: the start must already realise them.
+    lead = formation.leaders
+    shape = formation.desired_shape
+    for a_i, a in enumerate(lead):
+        for b in lead[a_i + 1 :]:
+            want = float(np.linalg.norm(shape[a] - shape[b]))
+            have = float(np.linalg.norm(initial[a, :d] - initial[b, :d]))
+            if abs(have - want) > LEADER_TOL_ABS + LEADER_TOL_REL * want:
+                raise ctx.fail(
+                    "simulation.initial",
+                    f"leaders {ids[a]} and {ids[b]} start {have:.4g} m apart but the desired formation needs "
+                    f"{want:.4g} m (tolerance {LEADER_TOL_ABS + LEADER_TOL_REL * want:.2g} m): the law never "
+                    "moves leaders, so that error could never reach zero",
+                )
+
+    disturbance = np.zeros((n, 3))
+    for k, v in per_agent("simulation.disturbance", s.get("disturbance", {}) or {}, (3,)).items():
+        if k in set(lead.tolist()):
+            raise ctx.fail(
+                f"simulation.disturbance.{ids[k]}",
+                "leaders follow their plan exactly in the kinematic model (eq. 29); disturbances act on followers",
+            )
+        disturbance[k] = v
+    if d == 2 and np.any(disturbance[:, 2] != 0):
+        k = int(np.flatnonzero(disturbance[:, 2])[0])
+        raise ctx.fail(f"simulation.disturbance.{ids[k]}", "a 2D formation has no vertical motion: z must be 0")
+
+    spec = s.get("local_frames", "identity")
+    frames = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    if spec == "identity":
+        pass
+    elif spec == "random":
+        rng = np.random.default_rng(seed)
+        q = random_quats(rng, len(formation.followers), yaw_only=(d == 2))
+        frames[formation.followers] = q
+    elif isinstance(spec, dict):
+        given = per_agent("simulation.local_frames", spec, (4,))
+        for k, q in given.items():
+            where = f"simulation.local_frames.{ids[k]}"
+            norm = float(np.linalg.norm(q))
+            if abs(norm - 1.0) > 1e-3:
+                raise ctx.fail(where, f"quaternion [w, x, y, z] must have unit norm, got norm {norm:.4g}")
+            q = quat_normalize(q)
+            if d == 2 and (abs(q[1]) > 1e-9 or abs(q[2]) > 1e-9):
+                raise ctx.fail(where, "2D local frames rotate about z only: x and y must be 0")
+            frames[k] = q
+        missing = [ids[k] for k in formation.followers if k not in given]
+        if missing:
+            raise ctx.fail("simulation.local_frames", f"no frame for follower(s) {', '.join(missing)}")
+    else:
+        raise ctx.fail("simulation.local_frames", f"expected identity, random or a mapping, got {spec!r}")
+    return SimulationConfig(
+        model=model,
+        duration=duration,
+        dt=dt,
+        initial=initial,
+        disturbance=disturbance,
+        local_frames=frames,
+        local_frames_spec=spec,
+        seed=seed,
+        sample_dt=sample_dt,
+    )
