@@ -307,11 +307,14 @@ def parse_motive_rows(
         if rot_kind == "quaternion":
             raw = np.stack([col(b.rotation[a]) for a in "XYZW"], axis=-1).reshape(n, 4)
             ok = np.isfinite(p_src).all(axis=1) & np.isfinite(raw).all(axis=1)
+            raw[~ok] = np.nan
             q_src = axes.xyzw_to_wxyz(raw)
         else:
             ang = np.stack([col(b.rotation[a]) for a in "XYZ"], axis=-1).reshape(n, 3)
             ok = np.isfinite(p_src).all(axis=1) & np.isfinite(ang).all(axis=1)
+            ang[~ok] = np.nan
             q_src = axes.euler_to_quat(ang, order or axes.DEFAULT_EULER_ORDER).reshape(n, 4)
+        p_src[~ok] = np.nan  # a partly empty pose is lost as a whole; no inf arithmetic
         p = axes.position_to_world(p_src, up, unit)
         q = axes.quat_to_world(q_src, up)
         p[~ok] = np.nan

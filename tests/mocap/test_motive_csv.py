@@ -403,3 +403,56 @@ def test_error_no_rigid_bodies(tmp_path):
     with pytest.raises(ConfigError) as err:
         read_motive_csv(path)
     assert "no rigid bodies" in _one_line_config_error(err, path)
+
+
+def test_partly_empty_pose_is_lost_as_a_whole(tmp_path):
+    path = _small(tmp_path)
+    text = path.read_text().splitlines()
+    cells = text[7].split(",")  # frame 5
+    assert cells[0] == "5"
+    cells[7] = ""  # rb1 Position Y only
+    text[7] = ",".join(cells)
+    path.write_text("\n".join(text) + "\n")
+    take = read_motive_csv(path)
+    assert take.lost_counts() == {"rb1": 1, "rb2": 0}
+    assert np.isnan(take.positions["rb1"][0]).all() and np.isnan(take.quaternions["rb1"][0]).all()
+    assert take.length_units == "mm"
+    assert np.allclose(take.positions["rb2"][0], [0.001, -0.001, 0.001])  # (1, 1, 1) mm, Y-up
+
+
+@needs_data
+def test_mangled_real_headers_give_config_errors_never_tracebacks():
+    """Invariant: whatever is cut, blanked or garbled, the reader returns or raises ConfigError."""
+    import random
+
+    from swarm.mocap.motive_csv import parse_motive_rows, read_rows
+
+    base = [read_rows(f)[:30] for f in (F121, F122, F123)]
+    rng = random.Random(1)
+    junk = ["", "x", "nan", "1e400", "Rigid Body", "Frame", "Time", "W", "Rotation", "Position", "Quaternion"]
+    for _ in range(300):
+        rows = [list(r) for r in rng.choice(base)]
+        for _ in range(rng.randint(1, 3)):
+            if not rows:
+                break
+            r = rng.randrange(len(rows))
+            op = rng.randrange(5)
+            if op == 0 and rows[r]:
+                rows[r][rng.randrange(len(rows[r]))] = rng.choice(junk)
+            elif op == 1:
+                del rows[r]
+            elif op == 2:
+                rows[r] = rows[r][: rng.randrange(len(rows[r]) + 1)]
+            elif op == 3:
+                rows.insert(r, [""] * 5)
+            else:
+                rows = rows[: r + 1]
+        try:
+            take = parse_motive_rows(rows, "mangled.csv", units="mm")
+        except ConfigError as exc:
+            assert "\n" not in str(exc) and str(exc).startswith("mangled.csv")
+        else:
+            for name in take.body_names:  # what parses is consistent: lost <=> NaN
+                v = take.valid[name]
+                assert np.isfinite(take.positions[name][v]).all()
+                assert np.isnan(take.positions[name][~v]).all()
