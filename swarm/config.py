@@ -179,6 +179,10 @@ def load_scenario(path: str | Path, *, require_simulation: bool = False) -> Scen
     formation = parse_formation(ctx, top["formation"])
     control = parse_control(ctx, top["control"])
     motion = parse_leaders_motion(ctx, top.get("leaders_motion"))
+    if formation.dimension == 2:
+        for k, seg in enumerate(motion):
+            if seg.velocity[2] != 0:
+                raise ctx.fail(f"leaders_motion[{k}].velocity", "a 2D formation has no vertical motion: z must be 0")
     sim = None
     if "simulation" in top:
         sim = parse_simulation(ctx, top["simulation"], formation)

@@ -62,7 +62,6 @@ class Formation:
         Sorted by follower (in ``followers`` order) so that per-follower sums are contiguous.
         Every follower of a rigid formation has at least one neighbour.
         """
-        leader = self.leader_mask()
         obs, nbr, eid = [], [], []
         for i in self.followers:
             for k, (a, b) in enumerate(self.edges):
@@ -70,7 +69,6 @@ class Formation:
                     obs.append(a), nbr.append(b), eid.append(k)
                 elif b == i:
                     obs.append(b), nbr.append(a), eid.append(k)
-        del leader
         return np.asarray(obs, dtype=np.int64), np.asarray(nbr, dtype=np.int64), np.asarray(eid, dtype=np.int64)
 
 
