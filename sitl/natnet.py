@@ -365,6 +365,12 @@ class NatNetServer:
     occlusion_mode: 'flag' (Motive: body stays in the frame, tracking-valid bit cleared, pose
         zero) or 'omit' (body left out of the frame).
     multicast: stream to `multicast_group` instead of unicasting to connected clients.
+    unicast_to: where a connected client's frames go: 'data_port' (its IP at `data_port`, what
+        libmotioncapture expects), 'source' (the address and port its NAT_CONNECT came from, what
+        Motive 3.x does and the NatNet SDK's NatNetClient.py expects) or 'both'.
+    client_timeout: seconds without NAT_CONNECT/NAT_KEEPALIVE after which a unicast client is
+        dropped (Motive does this); None (default) keeps clients until NAT_DISCONNECT, since
+        libmotioncapture sends no keep-alives.
     clock: seconds, used for frame time when get_poses gives t=None; default monotonic since start.
     """
 
@@ -388,6 +394,8 @@ class NatNetServer:
         multicast: bool = False,
         multicast_group: str = DEFAULT_MULTICAST_GROUP,
         multicast_ttl: int = 1,
+        unicast_to: str = "data_port",
+        client_timeout: float | None = None,
         natnet_version: tuple[int, int] | str = (4, 1),
     ):
         self.bodies = [(int(i), str(n)) for i, n in bodies]
@@ -401,6 +409,8 @@ class NatNetServer:
             raise ValueError(f"up_axis must be 'z' or 'y', got {up_axis!r}")
         if occlusion_mode not in ("flag", "omit"):
             raise ValueError(f"occlusion_mode must be 'flag' or 'omit', got {occlusion_mode!r}")
+        if unicast_to not in ("data_port", "source", "both"):
+            raise ValueError(f"unicast_to must be 'data_port', 'source' or 'both', got {unicast_to!r}")
         if not 0.0 <= drop_prob <= 1.0:
             raise ValueError("drop_prob must be in [0, 1]")
         if latency < 0 or noise_pos < 0 or noise_rot < 0:
@@ -423,12 +433,15 @@ class NatNetServer:
         self.multicast = bool(multicast)
         self.multicast_group = multicast_group
         self.multicast_ttl = int(multicast_ttl)
+        self.unicast_to = unicast_to
+        self.client_timeout = None if client_timeout is None else float(client_timeout)
         self.version = _version_tuple(natnet_version)
         self._rng = np.random.default_rng(seed)
         self._clock = clock
         self._t_start = 0.0
         self._index = {n: k for k, (_, n) in enumerate(self.bodies)}
-        self._clients: dict[tuple[str, int], float] = {}  # (ip, data_port) -> last contact
+        # unicast target -> (source address of its NAT_CONNECT, last contact, via command socket)
+        self._clients: dict[tuple[str, int], tuple[tuple[str, int], float, bool]] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -523,23 +536,26 @@ class NatNetServer:
         self.stats["requests"] += 1
         if mid == NAT_CONNECT:
             if not self.multicast:
+                now = time.monotonic()
                 with self._lock:
-                    self._clients[(addr[0], self.data_port)] = time.monotonic()
+                    if self.unicast_to in ("data_port", "both"):
+                        self._clients[(addr[0], self.data_port)] = (addr, now, False)
+                    if self.unicast_to in ("source", "both"):
+                        self._clients[addr] = (addr, now, True)
             return server_info_packet(self.version, self.data_port, self.multicast,
                                       self.multicast_group)
         if mid == NAT_REQUEST_MODELDEF:
             return model_def_packet(self.bodies, self.version)
         if mid == NAT_REQUEST_FRAMEOFDATA:
             return self._last_frame
-        if mid == NAT_KEEPALIVE:
+        if mid in (NAT_KEEPALIVE, NAT_DISCONNECT):
             with self._lock:
-                key = (addr[0], self.data_port)
-                if key in self._clients:
-                    self._clients[key] = time.monotonic()
-            return None
-        if mid == NAT_DISCONNECT:
-            with self._lock:
-                self._clients.pop((addr[0], self.data_port), None)
+                for key, (src, _, via_cmd) in list(self._clients.items()):
+                    if src == addr or (src[0] == addr[0] and not via_cmd):
+                        if mid == NAT_DISCONNECT:
+                            del self._clients[key]
+                        else:
+                            self._clients[key] = (src, time.monotonic(), via_cmd)
             return None
         if mid == NAT_ECHOREQUEST:
             ticks = int(time.monotonic() * CLOCK_FREQUENCY)
@@ -595,17 +611,24 @@ class NatNetServer:
             return None, t
         return pkt, t
 
-    def _send(self, pkt: bytes) -> None:
+    def _targets(self) -> list[tuple[tuple[str, int], bool]]:
         if self.multicast:
-            targets = [(self.multicast_group, self.data_port)]
-        else:
-            targets = self.clients
-        for addr in targets:
+            return [((self.multicast_group, self.data_port), False)]
+        with self._lock:
+            if self.client_timeout is not None:
+                old = time.monotonic() - self.client_timeout
+                for key in [k for k, (_, seen, _) in self._clients.items() if seen < old]:
+                    del self._clients[key]
+            return [(key, via_cmd) for key, (_, _, via_cmd) in self._clients.items()]
+
+    def _send(self, pkt: bytes) -> None:
+        for addr, via_cmd in self._targets():
+            sock = self._cmd_sock if via_cmd else self._data_sock
             try:
-                self._data_sock.sendto(pkt, addr)
+                sock.sendto(pkt, addr)
                 self.stats["sent"] += 1
-            except OSError:
-                pass  # unreachable client: keep streaming to the others
+            except (OSError, AttributeError):
+                pass  # unreachable client (or stopping): keep streaming to the others
 
     def _stream_loop(self) -> None:
         period = 1.0 / self.rate_hz
@@ -673,6 +696,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--natnet", default="4.1", choices=("4.1", "3.1"), help="protocol version")
     p.add_argument("--multicast", action="store_true", help="stream to --group instead of unicast")
     p.add_argument("--group", default=DEFAULT_MULTICAST_GROUP)
+    p.add_argument("--unicast-to", choices=("data_port", "source", "both"), default="data_port",
+                   help="unicast target: client IP at the data port (libmotioncapture), the "
+                        "NAT_CONNECT source address (Motive 3.x, NatNetClient.py) or both")
+    p.add_argument("--client-timeout", type=float, default=None,
+                   help="drop unicast clients silent for this many seconds (default: never)")
     p.add_argument("--noise-pos", type=float, default=0.0, help="metres (std per axis)")
     p.add_argument("--noise-rot", type=float, default=0.0, help="radians (std per axis)")
     p.add_argument("--latency", type=float, default=0.0, help="seconds")
@@ -690,6 +718,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             command_port=a.command_port, data_port=a.data_port, host=a.host, up_axis=a.up_axis,
             noise_pos=a.noise_pos, noise_rot=a.noise_rot, latency=a.latency, drop_prob=a.drop,
             occlusions=a.occlude, seed=a.seed, multicast=a.multicast, multicast_group=a.group,
+            unicast_to=a.unicast_to, client_timeout=a.client_timeout,
             natnet_version=a.natnet,
         )
         server.start()

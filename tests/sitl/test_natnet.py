@@ -272,6 +272,45 @@ def test_disconnect_stops_the_unicast_stream(ports):
             a.close()
 
 
+def test_unicast_to_the_connect_source_as_motive_3_does(ports):
+    """unicast_to='source': frames go to the NAT_CONNECT sender (NatNetClient.py reads them on its
+    command socket); nothing reaches the data port."""
+    cmd_port, data_port = ports
+    with NatNetServer(BODIES, static_poses(0.0), rate_hz=200, command_port=cmd_port,
+                      data_port=data_port, unicast_to="source") as srv:
+        c = RawClient(srv.command_port, data_port)
+        try:
+            c.request(NAT_CONNECT)
+            got = []
+            while len(got) < 5:
+                pkt, src = c.cmd.recvfrom(65535)
+                if struct.unpack_from("<H", pkt)[0] == NAT_FRAMEOFDATA:
+                    got.append(decode_frame(pkt))
+            assert src == (HOST, srv.command_port)
+            c.data.settimeout(0.1)
+            with pytest.raises(socket.timeout):
+                c.data.recvfrom(65535)
+        finally:
+            c.close()
+
+
+def test_client_timeout_drops_silent_clients_and_keepalive_keeps_them(ports):
+    cmd_port, data_port = ports
+    with NatNetServer(BODIES, static_poses(0.0), rate_hz=100, command_port=cmd_port,
+                      data_port=data_port, client_timeout=0.3) as srv:
+        c = RawClient(srv.command_port, data_port)
+        try:
+            c.request(NAT_CONNECT)
+            for _ in range(6):  # 0.6 s of keep-alives every 0.1 s
+                time.sleep(0.1)
+                c.cmd.sendto(struct.pack("<HH", natnet.NAT_KEEPALIVE, 0), c.server)
+            assert srv.clients == [(HOST, data_port)]
+            time.sleep(0.5)
+            assert srv.clients == []
+        finally:
+            c.close()
+
+
 def test_garbage_on_the_command_port_never_stops_the_server(ports):
     cmd_port, data_port = ports
     rng = np.random.default_rng(0)
