@@ -378,9 +378,10 @@ def read_motive_csv(
 class MotiveCsvSource:
     """Replays a Motive CSV export as :class:`~swarm.mocap.source.PoseFrame` objects.
 
-    bodies: {agent_id: rigid body name}; frames are keyed by agent_id. None: every rigid body
-    of the file, keyed by its name. The whole file is parsed (and checked) on construction;
-    frame times are the file's `Time` column.
+    bodies: {agent_id: rigid body name}: the bodies to replay (each checked to be in the file);
+    None: every rigid body of the file. Frames are keyed by rigid body name, like the live
+    sources (`swarm.mocap.live`); `self.bodies` keeps the agent -> name map. The whole file is
+    parsed (and checked) on construction; frame times are the file's `Time` column.
     """
 
     def __init__(
@@ -400,9 +401,9 @@ class MotiveCsvSource:
         take = self.take
         frames = frames_from_arrays(
             take.times,
-            {agent: take.positions[name] for agent, name in self.bodies.items()},
-            {agent: take.quaternions[name] for agent, name in self.bodies.items()},
-            {agent: take.valid[name] for agent, name in self.bodies.items()},
+            {name: take.positions[name] for name in self.bodies.values()},
+            {name: take.quaternions[name] for name in self.bodies.values()},
+            {name: take.valid[name] for name in self.bodies.values()},
             take.frame_numbers,
         )
         for frame in frames:

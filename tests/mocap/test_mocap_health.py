@@ -137,3 +137,33 @@ def test_unknown_bodies_pass_through_and_absent_body_counts_lost():
     out = h.update(PoseFrame(0.0, {"z": other}))
     assert out.bodies["z"] is other
     assert h.status(0.0)["a"].lost == 1
+
+
+REAL = "/work/shared/data/motive/pathviewr_motive_1.23_3bodies.csv"
+
+
+@pytest.mark.skipif(not __import__("os").path.exists(REAL), reason="real Motive export not present")
+def test_real_take_genuine_motion_passes_a_limit_above_it():
+    """device05 in the 1.23 take really flies at up to ~5.6 m/s (smooth, frame after frame):
+    a 8 m/s gate rejects nothing in this take, a 5 m/s gate rejects exactly the steps above 5."""
+    from swarm.mocap.motive_csv import MotiveCsvSource
+
+    src = MotiveCsvSource(REAL)
+    take = src.take
+    v = take.valid["device05"]
+    p, t = take.positions["device05"][v], take.times[v]
+    steps = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)
+    assert 5.5 < steps.max() < 5.7
+    h = MocapHealth(list(take.body_names), max_speed=8.0)
+    for f in src:
+        h.update(f)
+    s = h.status(take.times[-1])
+    assert all(b.rejected == 0 for b in s.values())
+    assert (s["device02"].lost, s["device03"].lost, s["device05"].lost) == (1, 2, 186)
+    assert s["device02"].accepted == 933 and s["device05"].age == 0.0
+    # frames 105051..105100 are the last second of the take (frame numbers jump before): 50 Hz
+    assert s["device02"].rate == pytest.approx(50.0)
+    h5 = MocapHealth(["device05"], max_speed=5.0, relock_frames=None)
+    for f in src:
+        h5.update(f)
+    assert h5.status(take.times[-1])["device05"].rejected_speed > 0

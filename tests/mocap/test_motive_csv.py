@@ -177,14 +177,18 @@ def test_real_1_22_euler_millimetres_first_and_last_pose_by_hand():
 def test_real_source_keys_by_agent_and_marks_lost():
     src = MotiveCsvSource(F123, bodies={1: "device02", 5: "device05"})
     frames = list(src)
-    assert len(frames) == 934 and set(frames[0].bodies) == {1, 5}
+    assert len(frames) == 934 and set(frames[0].bodies) == {"device02", "device05"}  # keyed by name
+    assert src.bodies == {1: "device02", 5: "device05"}
     assert frames[0].frame_number == 72210 and frames[0].t == pytest.approx(722.1)
     assert all(b.t >= a.t for a, b in zip(frames, frames[1:]))
-    lost = [f for f in frames if not f.bodies[1].valid]
+    lost = [f for f in frames if not f.bodies["device02"].valid]
     assert [f.frame_number for f in lost] == [72294]
-    assert np.isnan(lost[0].bodies[1].position).all() and np.isnan(lost[0].bodies[1].quaternion).all()
-    assert sum(not f.bodies[5].valid for f in frames) == 186
-    assert np.allclose(frames[0].bodies[5].position, [0.17308, -2.660563, 0.242512])
+    pose = lost[0].bodies["device02"]
+    assert np.isnan(pose.position).all() and np.isnan(pose.quaternion).all()
+    assert sum(not f.bodies["device05"].valid for f in frames) == 186
+    # frame 72210 device05 pos 0.17308,0.242512,2.660563 (Y-up) -> (x, -z, y)
+    assert np.allclose(frames[0].bodies["device05"].position, [0.17308, -2.660563, 0.242512])
+    assert MotiveCsvSource(F123).bodies == {n: n for n in ("device02", "device03", "device05")}
     src.close()
     assert list(src) == []
 
