@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import csv
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Hashable, Iterator, Mapping, Sequence
 
@@ -67,12 +67,15 @@ class MotiveTake:
         return {name: int((~v).sum()) for name, v in self.valid.items()}
 
 
-@dataclass(frozen=True)
+@dataclass
 class _BodyColumns:
+    """Where one rigid body's cells are: axis label -> column, per kind."""
+
     name: str
-    rotation: dict[str, int]  # axis label -> column
-    position: dict[str, int]
-    error: int | None
+    rotation: dict[str, int] = field(default_factory=dict)
+    position: dict[str, int] = field(default_factory=dict)
+    error: int | None = None
+    last: int = -1  # last column seen, to catch a second body of the same name
 
 
 def _cell(row: Sequence[str], c: int) -> str:
@@ -131,39 +134,29 @@ def _header_rows(rows: Sequence[Sequence[str]], axis_row: int, source: str) -> t
 def _body_columns(
     rows: Sequence[Sequence[str]], type_row: int, name_row: int, kind_row: int, axis_row: int, source: str
 ) -> list[_BodyColumns]:
+    """The rigid bodies of the header, in file order, with their columns (markers skipped)."""
     ncols = max(len(rows[r]) for r in (type_row, name_row, kind_row, axis_row))
-    order: list[str] = []
-    cols: dict[str, dict[str, dict[str, int] | int | None]] = {}
+    found: dict[str, _BodyColumns] = {}
     for c in range(ncols):
         if _cell(rows[type_row], c) != RIGID_BODY:
             continue
         name = _cell(rows[name_row], c)
         if not name:
             raise ConfigError(f"{source}: row {name_row + 1}, column {c + 1}: rigid body column without a name")
-        if name not in cols:
-            order.append(name)
-            cols[name] = {"Rotation": {}, "Position": {}, "error": None, "last": c}
-        entry = cols[name]
-        if c - int(entry["last"]) > 1:  # type: ignore[arg-type]
-            raise ConfigError(f"{source}: row {name_row + 1}: two rigid bodies named {name!r}")
-        entry["last"] = c
+        body = found.setdefault(name, _BodyColumns(name, last=c - 1))
+        if c - body.last > 1:
+            raise ConfigError(f"{source}: row {name_row + 1}, column {c + 1}: a second rigid body named {name!r}")
+        body.last = c
         kind = _cell(rows[kind_row], c)
         axis = _cell(rows[axis_row], c)
         if kind in ("Rotation", "Position"):
-            block = entry[kind]
-            assert isinstance(block, dict)
+            block = body.rotation if kind == "Rotation" else body.position
             if axis in block:
-                raise ConfigError(
-                    f"{source}: column {c + 1}: rigid body {name!r} has two {kind} {axis} columns"
-                )
+                raise ConfigError(f"{source}: column {c + 1}: rigid body {name!r} has two {kind} {axis} columns")
             block[axis] = c
         elif kind in MARKER_ERROR_KINDS:
-            entry["error"] = c
-    out = []
-    for name in order:
-        e = cols[name]
-        out.append(_BodyColumns(name, dict(e["Rotation"]), dict(e["Position"]), e["error"]))  # type: ignore[arg-type]
-    return out
+            body.error = c
+    return list(found.values())
 
 
 def _rotation_kind(bodies: Sequence[_BodyColumns], meta: dict[str, str], source: str) -> tuple[str, str | None]:

@@ -460,3 +460,31 @@ def test_mangled_real_headers_give_config_errors_never_tracebacks():
                 v = take.valid[name]
                 assert np.isfinite(take.positions[name][v]).all()
                 assert np.isnan(take.positions[name][~v]).all()
+
+
+def test_error_two_rigid_bodies_with_one_name(tmp_path):
+    path = tmp_path / "dup.csv"
+    rot = np.array([[0.0, 0.0, 0.0, 1.0]])
+    write_take(path, {"rb": (np.zeros((1, 3)), rot)}, np.array([0]), np.array([0.0]))
+    text = path.read_text().splitlines()
+    # append a second block named "rb" after the marker block
+    extra = {2: ",Rigid Body" * 8, 3: ",rb" * 8, 4: ',"AB"' * 8, 5: ",Rotation" * 4 + ",Position" * 3 + ",Mean Marker Error",
+             6: ",X,Y,Z,W,X,Y,Z,", 7: ",0,0,0,1,0,0,0,0"}
+    for k, add in extra.items():
+        text[k] += add
+    path.write_text("\n".join(text) + "\n")
+    with pytest.raises(ConfigError) as err:
+        read_motive_csv(path)
+    assert "a second rigid body named 'rb'" in _one_line_config_error(err, path)
+
+
+def test_euler_order_argument_overrides_the_header(tmp_path):
+    ang = np.array([[10.0, 20.0, 30.0]])
+    path = tmp_path / "e.csv"
+    write_take(path, {"rb": (np.zeros((1, 3)), ang)}, np.array([0]), np.array([0.0]),
+               meta="Format Version,1.23,Rotation Type,ZYX,Length Units,Meters", euler=True)
+    assert read_motive_csv(path).euler_order == "ZYX"
+    take = read_motive_csv(path, euler_order="yxz")
+    assert take.euler_order == "YXZ"
+    r = _ry(np.radians(20.0)) @ _rx(np.radians(10.0)) @ _rz(np.radians(30.0))
+    assert np.allclose(quat_to_matrix(take.quaternions["rb"][0]), M @ r @ M.T)
