@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from swarm.config import load_scenario, parse_simulation, Ctx
+from swarm.config import Ctx, load_scenario, parse_control, parse_simulation
 from swarm.errors import UserError
 
 NAME = "simulate"
@@ -18,6 +18,9 @@ def add_arguments(p):
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--duration", type=float, help="override simulation.duration (s)")
     p.add_argument("--seed", type=int, help="override simulation.seed (random local frames)")
+    p.add_argument("--kp", type=float, help="override control.kp")
+    p.add_argument("--ke", type=float, help="override control.ke (0: the baseline without estimate)")
+    p.add_argument("--alpha", type=float, help="override control.alpha (1: the linear baseline)")
 
 
 def run(args) -> int:
@@ -33,6 +36,11 @@ def run(args) -> int:
         raw = dict(s.raw["simulation"])
         raw["seed"] = args.seed
         s.simulation = parse_simulation(Ctx(s.path), raw, s.formation)
+    overrides = {k: getattr(args, k) for k in ("kp", "ke", "alpha") if getattr(args, k) is not None}
+    if overrides:
+        raw = dict(s.raw["control"])
+        raw.update(overrides)
+        s.control = parse_control(Ctx("command line"), raw)
     res = simulate(s, duration=args.duration)
     out = Path(args.out)
     summary = write_outputs(out, s, res)
