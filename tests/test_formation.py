@@ -117,3 +117,13 @@ def test_realize_distances_reports_impossible_distances():
     edges = np.array([[0, 1], [1, 2], [0, 2]])
     _, res = realize_distances(3, 2, edges, np.array([1.0, 1.0, 3.0]))
     assert res > 0.1
+
+
+def test_lambda_min_plus_scales_as_one_over_rho_squared():
+    """R_E = diag(g_k^T) H_bar / rho (eq. 12), so every eigenvalue of R_E M_bar R_E^T goes as 1/rho^2."""
+    import dataclasses
+
+    f = _formation(K4, complete_edges(4), rho=0.1)
+    lam = rigidity_report(f).lambda_min_plus
+    for rho in (0.05, 0.2, 0.37):
+        assert np.isclose(rigidity_report(dataclasses.replace(f, rho=rho)).lambda_min_plus, lam * (0.1 / rho) ** 2)
