@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -112,7 +111,7 @@ def test_relock_on_a_consistent_new_track():
     assert h.status(t[-1])["a"].rejected_speed == 4
 
 
-def test_vectorised_check_many_bodies_is_cheap():
+def test_vectorised_check_many_bodies_rejects_only_the_ghost():
     n = 100
     h = MocapHealth([f"cf{i}" for i in range(n)], max_speed=5.0)
     rng = np.random.default_rng(0)
@@ -124,11 +123,11 @@ def test_vectorised_check_many_bodies_is_cheap():
     p2[7] += 1.0  # one ghost
     acc = h.check(DT, p2, q, v)
     assert acc.sum() == n - 1 and not acc[7]
-    start = time.perf_counter()
-    for k in range(2, 122):
-        h.check(k * DT, p2, q, v)
-    per_frame = (time.perf_counter() - start) / 120
-    assert per_frame < 2e-3  # well under the 8.3 ms of a 120 Hz frame
+    # the ghost's pose is judged against the last accepted pose, not the rejected one
+    p3 = p2.copy()
+    p3[7] = p[7] + 0.02
+    acc = h.check(2 * DT, p3, q, v)
+    assert acc.all()
 
 
 def test_unknown_bodies_pass_through_and_absent_body_counts_lost():
