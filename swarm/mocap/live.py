@@ -51,7 +51,7 @@ CLIENT_KEYS = {
     "mock": {"rigid_bodies": "", "pointcloud": "", "frequency": 100},
 }
 # keys of this module (not passed to the client)
-OWN_KEYS = {"type", "bodies", "up_axis", "connect_timeout", "frame_timeout"}
+OWN_KEYS = {"type", "bodies", "up_axis", "connect_timeout", "frame_timeout", "reconnect"}
 
 _WORKER = r"""
 import json, os, sys, time
@@ -116,6 +116,9 @@ class LiveSource:
         (Vicon, Qualisys are Z-up). The SITL NatNet server streams Z-up unless told otherwise.
     connect_timeout: seconds to wait for the server before raising UserError.
     frame_timeout: seconds without a frame (after connecting) before raising UserError.
+    reconnect: when the stream stalls or the client process dies (a malformed packet can hang or
+        crash libmotioncapture), restart the client once per incident instead of raising; the
+        restart must connect within connect_timeout. `restarts` counts them.
     """
 
     _optitrack_open = 0
@@ -130,6 +133,7 @@ class LiveSource:
         up_axis: str | None = None,
         connect_timeout: float = 5.0,
         frame_timeout: float = 1.0,
+        reconnect: bool = False,
         stderr: Any = subprocess.DEVNULL,
     ):
         if kind not in CLIENT_KEYS:
@@ -159,7 +163,11 @@ class LiveSource:
         self.frame_timeout = float(frame_timeout)
         self.host = str(config.get("hostname", CLIENT_KEYS[kind].get("hostname", "")))
         self.client_config = {k: _as_cfg_str(v) for k, v in config.items()}
+        self.reconnect = bool(reconnect)
+        self.restarts = 0
+        self._stderr = stderr
         self._buf = b""
+        self._eof = False
         self._proc: subprocess.Popen | None = None
         self._counted = False
         if kind == "optitrack":
@@ -170,28 +178,33 @@ class LiveSource:
                 LiveSource._optitrack_open += 1
                 self._counted = True
         try:
-            self._start(stderr)
+            self._start()
         except BaseException:
             self.close()
             raise
 
     # -- child process ------------------------------------------------------------------------
-    def _start(self, stderr) -> None:
+    def _start(self) -> None:
         arg = json.dumps([self.kind, self.client_config])
+        self._buf, self._eof = b"", False
         self._proc = subprocess.Popen(
             [sys.executable, "-c", _WORKER, arg],
-            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=stderr, close_fds=True,
+            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._stderr, close_fds=True,
         )
-        msg = self._read_message(self.connect_timeout)
-        if msg is None:
-            code = self._proc.poll()
-            if code is None:
-                raise UserError(f"no {self.label} server answered at {self.host} within "
-                                f"{self.connect_timeout:g} s")
-            raise UserError(f"{self.label} client at {self.host} exited (code {code}) "
-                            "before connecting")
-        if "error" in msg:
-            raise UserError(f"{self.label} connection to {self.host} failed: {msg['error']}")
+        try:
+            msg = self._read_message(self.connect_timeout)
+            if msg is None:
+                code = self._exit_code()
+                if code is None:
+                    raise UserError(f"no {self.label} server answered at {self.host} within "
+                                    f"{self.connect_timeout:g} s")
+                raise UserError(f"{self.label} client at {self.host} exited (code {code}) "
+                                "before connecting")
+            if "error" in msg:
+                raise UserError(f"{self.label} connection to {self.host} failed: {msg['error']}")
+        except BaseException:
+            self._kill()
+            raise
 
     def _read_message(self, timeout: float) -> dict | None:
         """Next JSON line from the child within `timeout` s; None on timeout or child exit."""
@@ -206,6 +219,7 @@ class LiveSource:
                 return None
             chunk = os.read(fd, 65536)
             if not chunk:
+                self._eof = True
                 return None
             self._buf += chunk
         line, self._buf = self._buf.split(b"\n", 1)
@@ -215,21 +229,35 @@ class LiveSource:
             return {"error": f"unreadable line from the client process: {line[:80]!r}"}
 
     # -- PoseSource ---------------------------------------------------------------------------
+    def _exit_code(self) -> int | None:
+        """The child's exit code; after EOF on its pipe, wait a moment for it to be reaped."""
+        if self._eof:
+            try:
+                return self._proc.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                pass
+        return self._proc.poll()
+
     def __iter__(self) -> Iterator[PoseFrame]:
         while self._proc is not None:
             msg = self._read_message(self.frame_timeout)
-            if msg is None:
-                if self._proc is None:
-                    return
-                code = self._proc.poll()
-                if code is not None:
-                    raise UserError(f"{self.label} client for {self.host} died (code {code})")
-                raise UserError(f"{self.label} stream from {self.host} stopped: no frame for "
-                                f"{self.frame_timeout:g} s")
-            if "error" in msg:
-                raise UserError(f"{self.label} client for {self.host}: {msg['error']}")
-            if "t" in msg:
+            if msg is not None and "t" in msg:
                 yield self._frame(msg)
+                continue
+            if self._proc is None:  # closed meanwhile
+                return
+            if msg is not None and "error" in msg:
+                problem = f"{self.label} client for {self.host}: {msg['error']}"
+            elif (code := self._exit_code()) is not None:
+                problem = f"{self.label} client for {self.host} died (code {code})"
+            else:
+                problem = (f"{self.label} stream from {self.host} stopped: no frame for "
+                           f"{self.frame_timeout:g} s")
+            if not self.reconnect:
+                raise UserError(problem)
+            self._kill()
+            self._start()  # raises UserError when the server does not answer again
+            self.restarts += 1
 
     def _frame(self, msg: dict) -> PoseFrame:
         got = msg.get("b", {})
@@ -243,7 +271,7 @@ class LiveSource:
             out[name] = BodyPose(name, pos, quat, valid=True)
         return PoseFrame(t=float(msg["t"]), bodies=out, frame_number=None)
 
-    def close(self) -> None:
+    def _kill(self) -> None:
         proc, self._proc = self._proc, None
         if proc is not None:
             if proc.poll() is None:
@@ -254,6 +282,9 @@ class LiveSource:
                 pass
             if proc.stdout is not None:
                 proc.stdout.close()
+
+    def close(self) -> None:
+        self._kill()
         if self._counted:
             with LiveSource._guard:
                 LiveSource._optitrack_open -= 1
@@ -290,5 +321,5 @@ def open_live_source(cfg: Mapping[str, Any]) -> LiveSource:
     bodies = cfg.pop("bodies", None)
     if not isinstance(bodies, Mapping):
         raise ConfigError("mocap: 'bodies' must map agent ids to rigid body names")
-    own = {k: cfg.pop(k) for k in ("up_axis", "connect_timeout", "frame_timeout") if k in cfg}
+    own = {k: cfg.pop(k) for k in sorted(OWN_KEYS - {"type", "bodies"}) if k in cfg}
     return LiveSource(str(kind), bodies, cfg, **own)

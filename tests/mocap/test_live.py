@@ -7,6 +7,7 @@ The OptiTrack client binds the data port on all interfaces: every test picks its
 from __future__ import annotations
 
 import socket
+import struct
 import time
 
 import numpy as np
@@ -142,6 +143,54 @@ def test_stream_that_stops_raises_instead_of_hanging():
             assert time.monotonic() - t0 < 1.5
     finally:
         srv.stop()
+
+
+def test_garbage_on_the_data_port_never_takes_the_ground_station_down():
+    """libmotioncapture does not bounds-check frames: malformed ones can hang its process. The
+    ground station survives: a clear UserError, or with reconnect=True the stream resumes."""
+    rng = np.random.default_rng(0)
+    junk = [bytes(rng.integers(0, 256, size=int(n), dtype=np.uint8))
+            for n in rng.integers(1, 1500, size=100)]
+    junk += [struct.pack("<HH", 7, 100) + bytes(rng.integers(0, 256, size=100, dtype=np.uint8))
+             for _ in range(100)]
+    for reconnect in (False, True):
+        with server() as srv, live(srv, up_axis="z", frame_timeout=0.5,
+                                   reconnect=reconnect) as src:
+            it = iter(src)
+            next(it)
+            g = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            for j in junk:  # trickled: the client parses only the newest packet it finds
+                g.sendto(j, (HOST, srv.data_port))
+                time.sleep(0.002)
+            g.close()
+            t0 = time.monotonic()
+            try:
+                while time.monotonic() - t0 < 2.0:
+                    f = next(it)
+                outcome = "frames"
+            except UserError as e:
+                outcome = str(e)
+            print(f"reconnect={reconnect}: {outcome}, restarts {src.restarts}")
+            if reconnect:
+                assert outcome == "frames"
+                assert f.bodies["cf1"].valid
+                np.testing.assert_allclose(f.bodies["cf1"].position, POS[0], atol=1e-6)
+                # libmotioncapture 1.1 segfaults on these packets; the restart is what saved us
+                assert src.restarts >= (1 if client_broke else 0)
+            else:
+                assert outcome == "frames" or outcome.startswith("OptiTrack client for 127.0.0.1 "
+                                                                 "died") or "stopped" in outcome
+                client_broke = outcome != "frames"
+
+
+def test_a_dead_client_process_is_reported():
+    with server() as srv, live(srv, up_axis="z") as src:
+        it = iter(src)
+        next(it)
+        src._proc.kill()
+        with pytest.raises(UserError, match=r"client for 127.0.0.1 died \(code -9\)"):
+            for _ in it:
+                pass
 
 
 def test_one_live_optitrack_source_per_process():
