@@ -449,7 +449,7 @@ class NatNetServer:
         self._data_sock: socket.socket | None = None
         self._last_frame: bytes | None = None
         self.frame_number = 0
-        self.stats = dict(frames=0, sent=0, dropped=0, bad_packets=0, requests=0)
+        self.stats = dict(frames=0, sent=0, dropped=0, bad_packets=0, requests=0, pose_errors=0)
 
     # -- lifecycle --------------------------------------------------------------------------
     def start(self) -> "NatNetServer":
@@ -640,7 +640,7 @@ class NatNetServer:
                 try:
                     pkt, _ = self.build_frame()
                 except Exception:  # noqa: BLE001 - a bad pose callback must not kill the stream
-                    self.stats["bad_packets"] += 1
+                    self.stats["pose_errors"] += 1
                     pkt = None
                 if pkt is not None:
                     pending.append((next_tick + self.latency, pkt))

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from sitl.natnet import NatNetServer
+from sitl.natnet import NatNetServer, circle_poses
 from swarm.errors import ConfigError, UserError
 from swarm.mocap.live import LiveSource, open_live_source
 from swarm.rotations import quat_from_yaw, quat_multiply, quat_conjugate, yaw_of_quat
@@ -93,6 +93,32 @@ def test_optitrack_client_gets_every_body_at_rate_position_and_yaw(up_axis, vers
         assert np.all(ang < 6 * sigma_r * np.sqrt(3)), name
     print(f"[{up_axis}-up NatNet {version}] rate {measured:.1f} Hz (server {rate}); "
           f"position error rms {np.sqrt(np.mean(np.square(err))) * 1e3:.2f} mm")
+
+
+def test_moving_bodies_arrive_where_the_truth_is_at_arrival_time():
+    """Bodies on a circle (0.63 m/s): with no latency, each pose matches the truth sampled at the
+    frame's arrival time to within a few milliseconds of motion."""
+    names = ["a", "b"]
+    get = circle_poses(names, radius=1.0, height=1.0, period=10.0, clock=time.monotonic)
+    t_origin = get()[0]  # circle_poses counts t from its creation; recover the origin
+    origin = time.monotonic() - t_origin
+    with NatNetServer(list(enumerate(names, start=1)), get, rate_hz=120, command_port=0,
+                      data_port=free_port(), host=HOST) as srv:
+        with LiveSource("optitrack", {1: "a", 2: "b"},
+                        {"hostname": HOST, "port_command": srv.command_port}, up_axis="z") as src:
+            frames = collect(src, 0.5)
+    for k, name in enumerate(names):
+        err = []
+        for f in frames:
+            phase = 2 * np.pi * ((f.t - origin) / 10.0 + k / 2)
+            truth = [np.cos(phase), np.sin(phase), 1.0]
+            err.append(np.linalg.norm(f.bodies[name].position - truth))
+            yaw_err = np.angle(np.exp(1j * (yaw_of_quat(f.bodies[name].quaternion)
+                                            - (phase + np.pi / 2))))
+            assert abs(yaw_err) < 0.02
+        # 0.63 m/s x (delivery + scheduling delay): well under 1 cm on loopback
+        print(f"{name}: median {np.median(err) * 1e3:.2f} mm, max {max(err) * 1e3:.2f} mm")
+        assert np.median(err) < 0.005 and max(err) < 0.02, name
 
 
 def test_wrong_up_axis_would_be_caught():
