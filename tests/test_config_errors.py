@@ -154,3 +154,37 @@ def test_missing_file_and_real_process_has_no_traceback(tmp_path):
         assert r.returncode == 2
         assert "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_named_agents_with_distances_simulate(tmp_path, capsys):
+    """Agent ids may be names; 'i-j' distance keys use them; outputs name columns after them."""
+    text = """
+name: named
+formation:
+  dimension: 2
+  rho: 0.15
+  agents: [cf1, cf2, cf3]
+  leaders: [cf1, cf2]
+  edges: [[cf1, cf2], [cf1, cf3], [cf2, cf3]]
+  desired:
+    distances: {cf1-cf2: 1.0, cf1-cf3: 1.0, cf2-cf3: 1.0}
+control: {kp: 1.0, ke: 0.5, alpha: 0.5}
+simulation:
+  model: kinematic
+  duration: 20.0
+  dt: 0.001
+  initial: {cf1: [0, 0], cf2: [1, 0], cf3: [0.2, 0.5]}
+  local_frames: {cf3: [0.7071067811865476, 0, 0, 0.7071067811865476]}
+"""
+    p = tmp_path / "named.yaml"
+    p.write_text(text)
+    out = tmp_path / "run"
+    assert main(["simulate", str(p), "--out", str(out)]) == 0
+    import csv
+    import json
+
+    with open(out / "timeseries.csv") as fh:
+        header = next(csv.reader(fh))
+    assert "pcf3_x" in header and "err_cf1_cf3" in header and "u_cf3_x" in header
+    s = json.loads((out / "summary.json").read_text())
+    assert s["error_norm_final"] < 0.05 * s["error_norm_initial"]
