@@ -534,7 +534,7 @@ def run_steps(n_steps, k0, dt, pos_div, att_div,
         do_pos = (k % pos_div) == 0
         do_att = (k % att_div) == 0
         if do_pos or do_att:
-            row = pos_tick_count if do_pos else 0
+            row = min(pos_tick_count, est_noise.shape[0] - 1)  # est_noise is (1, n, 6) zeros when unused
             for i in range(n):
                 roll, pitch, yaw = quat_to_euler_deg(quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3])
                 if do_pos:
