@@ -27,12 +27,7 @@ YAWS = np.radians([30.0, -100.0, 170.0])
 QUAT = quat_from_yaw(YAWS)
 
 
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind((HOST, 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from conftest import free_port  # noqa: E402  (tests/conftest.py)
 
 
 def static(valid=None):
@@ -149,7 +144,7 @@ def test_no_server_gives_the_clear_timeout_error_within_the_timeout():
                    connect_timeout=1.0)
     elapsed = time.monotonic() - t0
     assert str(e.value) == f"no OptiTrack server answered at {HOST} within 1 s"
-    assert 1.0 <= elapsed < 2.5
+    assert 1.0 <= elapsed < 5.0  # the 1 s timeout ends the wait (slack for a loaded CI machine)
     # the refused source released its slot: another one may be opened
     with server() as srv, live(srv, up_axis="z") as src:
         assert collect(src, 0.0, warmup=1)

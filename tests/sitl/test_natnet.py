@@ -36,12 +36,7 @@ from sitl.natnet import (
 HOST = "127.0.0.1"
 
 
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind((HOST, 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from conftest import free_port  # noqa: E402  (tests/conftest.py)
 
 
 def yaw_quat(yaw: float) -> np.ndarray:
