@@ -39,7 +39,7 @@ class BatteryParams:
     capacity_ah: float
     hover_current_a: float
     avionics_current_a: float
-    nominal_voltage: float
+    hover_current_voltage: float
     internal_resistance: float
     ocv_soc: tuple[float, ...]
     ocv_voltage: tuple[float, ...]
@@ -72,7 +72,7 @@ class Airframe:
             capacity_ah=float(_val(b, "capacity")),
             hover_current_a=float(_val(b, "hover_current")),
             avionics_current_a=float(_val(b, "avionics_current")),
-            nominal_voltage=float(_val(b, "nominal_voltage")),
+            hover_current_voltage=float(_val(b, "hover_current_voltage")),
             internal_resistance=float(_val(b, "internal_resistance")),
             ocv_soc=tuple(float(x) for x in b["ocv_curve"]["soc"]),
             ocv_voltage=tuple(float(x) for x in b["ocv_curve"]["voltage"]),

@@ -40,7 +40,7 @@ def airframe_row(af: Airframe) -> np.ndarray:
     a[K.A_RINT] = b.internal_resistance
     a[K.A_IAV] = b.avionics_current_a
     fh = af.hover_thrust_per_motor
-    a[K.A_PCOEF] = (b.hover_current_a - b.avionics_current_a) * b.nominal_voltage / (4.0 * fh ** 1.5)
+    a[K.A_PCOEF] = (b.hover_current_a - b.avionics_current_a) * b.hover_current_voltage / (4.0 * fh ** 1.5)
     return a
 
 

@@ -70,17 +70,17 @@ battery:
     unit: Ah
     source: "unverified: Crazyflie 2.1 ships with a 250 mAh 1S LiPo (Bitcraze product page; not read in this session)"
   hover_current:
-    value: 2.1
+    value: 2.11
     unit: A
-    source: "unverified estimate: ~7 min advertised flight time on 250 mAh -> ~2.1 A average at hover"
-  avionics_current:
-    value: 0.1
-    unit: A
-    source: "unverified estimate (MCU + radio)"
-  nominal_voltage:
-    value: 3.7
+    source: "Bitcraze wiki misc:investigations:thrust (CF 2.0 thrust-stand table): 2.11 A battery current at 28.6 g total thrust (56.25 % PWM), 3.67 V -- i.e. at about hover for a 29 g vehicle"
+  hover_current_voltage:
+    value: 3.67
     unit: V
-    source: "1S LiPo nominal voltage (used only to calibrate motor power from hover_current)"
+    source: "same table, battery voltage of the 2.11 A row (motor power is calibrated as (hover_current - avionics_current) * this voltage)"
+  avionics_current:
+    value: 0.24
+    unit: A
+    source: "same table, 0 % PWM row: 0.24 A at 4.01 V (MCU, radio, sensors, LEDs)"
   internal_resistance:
     value: 0.15
     unit: ohm

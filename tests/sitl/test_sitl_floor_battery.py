@@ -54,10 +54,10 @@ def test_battery_voltage_monotone_and_charge_bookkeeping():
     # charge counted = integral of current: 30 s at the measured current
     drop = (rem[0] - rem[-1]) / 100 * AF.battery.capacity_ah * 3600
     assert abs(drop / (cur[1:].mean() * 29.0) - 1) < 0.01
-    # hover electrical motor power equals the calibration (hover_current - avionics) * nominal_voltage
+    # hover electrical motor power equals the calibration (hover_current - avionics) * hover_current_voltage
     bat = AF.battery
     p_motor = (cur[-1] - bat.avionics_current_a) * volts[-1]
-    assert abs(p_motor / ((bat.hover_current_a - bat.avionics_current_a) * bat.nominal_voltage) - 1) < 0.01
+    assert abs(p_motor / ((bat.hover_current_a - bat.avionics_current_a) * bat.hover_current_voltage) - 1) < 0.01
     # sag = I R
     ocv = np.interp(1 - (100 - rem[-1]) / 100, bat.ocv_soc, bat.ocv_voltage)
     assert abs(ocv - volts[-1] - cur[-1] * bat.internal_resistance) < 1e-3
