@@ -193,3 +193,29 @@ def test_vehicles_are_independent(n):
     solo.run_for(2.0)
     np.testing.assert_array_equal(b.pos[1], solo.pos[0])
     np.testing.assert_array_equal(b.pos[0], b.pos[2])
+
+
+def test_landing_by_velocity_rests_on_floor():
+    """Land as the face will: vz = -0.4 m/s; the descent rate is tracked, then the vehicle rests at z = 0."""
+    b = _hovering()
+    b.set_velocity_target(0, [0.0, 0.0, -0.4])
+    b.run_for(1.5)
+    assert abs(b.vel[0, 2] + 0.4) < 0.02
+    b.run_for(3.0)
+    assert b.pos[0, 2] == 0.0 and b.landed[0]
+    b.disarm()
+    b.run_for(1.0)
+    assert b.pos[0, 2] == 0.0 and np.all(b.motor_thrust < 1e-6)
+
+
+def test_per_vehicle_airframes_heavier_vehicle_needs_more_thrust():
+    """Mixed airframes in one bank: a 20 % heavier vehicle hovers with 20 % more PWM (linear thrust map)."""
+    from dataclasses import replace
+
+    heavy = replace(AF, mass=AF.mass * 1.2)
+    b = VehicleBank(2, airframe=[AF, heavy], initial_positions=np.zeros((2, 3)))
+    b.arm()
+    b.set_position_target(None, [0, 0, 1.0])
+    b.run_for(20.0)
+    np.testing.assert_allclose(b.pos[:, 2], 1.0, atol=0.02)
+    assert abs(b.thrust_pwm[1] / b.thrust_pwm[0] - 1.2) < 0.01
