@@ -21,6 +21,12 @@ def run(args) -> int:
     d = Path(args.run_dir)
     if not d.is_dir():
         raise UserError(f"{d}: not a directory")
+    if (d / "sweep.csv").is_file():  # a sweep directory (`swarm sweep`): the aggregate figures
+        from swarm.sweep_plot import plot_sweep
+
+        for path in plot_sweep(d):
+            print(path)
+        return 0
     for path in plot_run(d):
         print(path)
     return 0
