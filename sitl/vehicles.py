@@ -88,7 +88,8 @@ def grid_positions(n: int, spacing: float = 0.5) -> np.ndarray:
 class VehicleBank:
     """N quadrotors stepped together at a fixed physics rate.
 
-    Public state arrays (world Z-up, SI; writable views -- edit them to set initial conditions):
+    Public state arrays (world Z-up, SI):
+    (edit in place, e.g. ``bank.pos[:] = ...``; the kernels hold on to these exact float64 arrays)
     ``pos`` (n,3), ``vel`` (n,3), ``quat`` (n,4) [w,x,y,z], ``omega`` (n,3) body rates (rad/s),
     ``motor_thrust`` (n,4) N, ``wind`` (n,3) wind at each vehicle (m/s), ``est_pos``/``est_vel`` (n,3)
     onboard estimate.  ``t`` is simulation time (s).
