@@ -98,19 +98,14 @@ def simulate(
             seg_idx += 1
             vlead = seg_vel[seg_idx]
             next_switch = seg_times[seg_idx]
+        u = ctrl.step(p, dt)  # dt since the previous step (ignored at k = 0)
         if k % every == 0:
-            w_before = ctrl.w_hat.copy()
-            u = ctrl.step(p, dt)
-            # the sample shows the estimate the command used (before this step's update)
-            record(t, u)
-            whs[row - 1] = w_before
-        else:
-            u = ctrl.step(p, dt)
+            record(t, u)  # the estimate recorded is the one this command used
         _euler_step(p, u, rf, w, followers, leaders, vlead, dt)
         if show and time.perf_counter() - last_print > 1.0:
             last_print = time.perf_counter()
             print(f"\r  simulating {scenario.name}: {100 * (k + 1) / steps:5.1f} %", end="", file=sys.stderr)
-    u = ctrl.step(p, 0.0)  # command at the final state; dt = 0 leaves the estimate unchanged
+    u = ctrl.step(p, dt)  # command at the final state
     record(steps * dt, u)
     if show:
         print(f"\r  simulating {scenario.name}: 100.0 %", file=sys.stderr)

@@ -15,9 +15,9 @@ measurement (forward Euler, variable dt), so the same object serves a fixed-step
 jittery mocap frames.
 
 Anti-windup: with a command limit ``v_max``, a command whose norm exceeds it is scaled down to
-``v_max`` (direction kept) and that follower's estimate is not integrated in that step
-(conditional integration); :meth:`FtissLaw.step` also takes a ``freeze`` mask (a braking or
-holding follower) that stops the integration the same way.
+``v_max`` (direction kept) and that follower's estimate is not integrated over the interval that
+follows (conditional integration); :meth:`FtissLaw.step` also takes a ``freeze`` mask (a braking
+or holding follower) that holds the estimate the same way.
 """
 
 from __future__ import annotations
@@ -58,9 +58,18 @@ def elevation_f_3d(g1, g2, f):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _ftiss_step(g, f, fstar, starts, kp, ke, alpha, dt, vmax, freeze, what, u, s, saturated):  # pragma: no cover
+def _ftiss_step(g, f, fstar, starts, kp, ke, alpha, dt, vmax, freeze, what, u, s, hold, have_prev):  # pragma: no cover
+    """One measurement: w_hat += -ke s_prev dt (unless held), then s from this frame, then u.
+
+    hold[i] records, for the next call, whether follower i's s may be integrated: not when its
+    command was saturated or it was frozen (braking) this time.
+    """
     nf = starts.shape[0] - 1
     for i in range(nf):
+        if have_prev and not hold[i]:
+            what[i, 0] -= ke * s[i, 0] * dt
+            what[i, 1] -= ke * s[i, 1] * dt
+            what[i, 2] -= ke * s[i, 2] * dt
         s0 = 0.0
         s1 = 0.0
         s2 = 0.0
@@ -92,11 +101,7 @@ def _ftiss_step(g, f, fstar, starts, kp, ke, alpha, dt, vmax, freeze, what, u, s
                 u[i, 1] *= sc
                 u[i, 2] *= sc
                 sat = True
-        saturated[i] = sat
-        if not sat and not freeze[i]:
-            what[i, 0] -= ke * s0 * dt
-            what[i, 1] -= ke * s1 * dt
-            what[i, 2] -= ke * s2 * dt
+        hold[i] = sat or freeze[i]
 
 
 class FtissLaw:
@@ -136,12 +141,14 @@ class FtissLaw:
         self.u = np.zeros((n_followers, 3))
         self.s = np.zeros((n_followers, 3))
         self.f = np.zeros(len(obs_follower))
-        self.saturated = np.zeros(n_followers, dtype=bool)
+        self.saturated = np.zeros(n_followers, dtype=bool)  # saturated or frozen at the last call
+        self._have_prev = False
         self._no_freeze = np.zeros(n_followers, dtype=bool)
         self._warned_overlap = False
 
     def reset(self) -> None:
         self.w_hat[:] = 0.0
+        self._have_prev = False
 
     def elevation_functions(self, b: Bearings) -> np.ndarray:
         """f_ij per directed edge from bearings (eq. 7 or 10); raises GeometryFault, never NaN."""
@@ -161,10 +168,12 @@ class FtissLaw:
         return self.f
 
     def step(self, b: Bearings, dt: float, freeze: np.ndarray | None = None) -> np.ndarray:
-        """Command (n_f, 3) in each follower's frame; then integrate w_hat over ``dt`` seconds.
+        """Command (n_f, 3) in each follower's frame for a measurement ``dt`` s after the last one.
 
-        The command uses the estimate held before this step (forward Euler). The returned array
-        is a buffer reused by the next call.
+        Forward Euler, causal: the estimate first integrates the previous measurement's s over
+        ``dt`` (ignored on the first call, when there is no previous one), then this measurement's
+        command is k_p sig(s)^alpha - w_hat. A follower saturated or frozen at the previous call
+        holds its estimate over that interval. The returned array is reused by the next call.
         """
         if dt < 0:
             raise ValueError("dt must be >= 0")
@@ -184,7 +193,9 @@ class FtissLaw:
             self.u,
             self.s,
             self.saturated,
+            self._have_prev,
         )
+        self._have_prev = True
         return self.u
 
 

@@ -86,10 +86,11 @@ def test_law_matches_eq18_computed_independently_from_positions():
                 l = np.linalg.norm(e)
                 s += qt @ (e / l) * (l / f.rho - f.f_star[k])
         expect1 = 0.5 * np.sign(s) * np.abs(s) ** 0.5
+        # the first measurement has no previous one: dt1 is ignored and w_hat is still 0
         assert np.allclose(u1[row], expect1, rtol=1e-10)
-        # w_hat after one step: -ke s dt1, used by the second command; then integrated over dt2
-        assert np.allclose(u2[row], expect1 - (-0.1 * s * dt1), rtol=1e-10)
-        assert np.allclose(ctrl.w_hat[row], -0.1 * s * (dt1 + dt2), rtol=1e-10)
+        # the second, dt2 later, first integrates the first's s over dt2 (forward Euler)
+        assert np.allclose(ctrl.w_hat[row], -0.1 * s * dt2, rtol=1e-10)
+        assert np.allclose(u2[row], expect1 - (-0.1 * s * dt2), rtol=1e-10)
 
 
 def test_rotating_world_and_frames_together_leaves_local_commands_unchanged():
@@ -121,6 +122,8 @@ def test_saturation_scales_the_command_and_freezes_the_estimate():
     _, lim = _tetra_controller(frames, v_max=0.2)
     u_free = free.step(p, 0.01).copy()
     u_lim = lim.step(p, 0.01).copy()
+    free.step(p, 0.01)
+    lim.step(p, 0.01)
     for a, b in zip(u_free, u_lim):
         assert np.linalg.norm(a) > 0.2
         assert np.isclose(np.linalg.norm(b), 0.2)
@@ -130,6 +133,7 @@ def test_saturation_scales_the_command_and_freezes_the_estimate():
     # an explicit freeze mask holds the estimate too
     _, c = _tetra_controller(frames)
     c.step(p, 0.01, freeze=np.array([True, False]))
+    c.step(p, 0.01)
     assert np.all(c.w_hat[0] == 0.0) and np.all(c.w_hat[1] != 0.0)
 
 
