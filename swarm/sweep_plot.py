@@ -77,8 +77,10 @@ def format_statistics(stats: dict[str, dict[str, float]]) -> str:
     ]
     for law, s in stats.items():
         lines.append(
-            f"| {law} | {s['runs']} | {s['failed']} | {s['never']} | {s['settling_median']:.2f} s "
-            f"[{s['settling_q10']:.2f}, {s['settling_q90']:.2f}] | {s['error_median']:.3g} "
+            f"| {law} | {s['runs']} | {s['failed']} | {s['never']} | "
+            + ("none settled" if math.isnan(s["settling_median"]) else
+               f"{s['settling_median']:.2f} s [{s['settling_q10']:.2f}, {s['settling_q90']:.2f}]")
+            + f" | {s['error_median']:.3g} "
             f"[{s['error_q10']:.3g}, {s['error_q90']:.3g}] | {s['edge_error_median'] * 1000:.2g} mm "
             f"| {s['peak_median']:.2f} / {s['peak_max']:.2f} m/s | {s['chattering_median']:.3g} m/s² |"
         )
