@@ -5,7 +5,19 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper"
-SHARED = Path(os.environ.get("FTISS_SHARED", ROOT.parent / "shared"))
+
+
+
+def _find_shared() -> Path:
+    """The read-only shared/ folder (paper, real Motive exports): $FTISS_SHARED, else beside the
+    repository (as CI lays it out), else the workplace's /work/shared."""
+    for cand in (os.environ.get("FTISS_SHARED"), ROOT.parent / "shared", "/work/shared"):
+        if cand and (Path(cand) / "data" / "motive").is_dir():
+            return Path(cand)
+    return ROOT.parent / "shared"
+
+
+SHARED = _find_shared()
 
 
 @pytest.fixture

@@ -19,7 +19,9 @@ from swarm.mocap import axes
 from swarm.mocap.motive_csv import MotiveCsvSource, read_motive_csv
 from swarm.rotations import quat_to_matrix, random_quats
 
-DATA = Path("/work/shared/data/motive")
+from conftest import SHARED  # noqa: E402  (tests/conftest.py: finds shared/ wherever CI lays it)
+
+DATA = SHARED / "data" / "motive"
 F121 = DATA / "hmv-s16_motive_1.21_quaternion.csv"
 F122 = DATA / "rigid-body-motion_motive_1.22_euler.csv"
 F123 = DATA / "pathviewr_motive_1.23_3bodies.csv"
