@@ -138,7 +138,9 @@ def test_unknown_bodies_pass_through_and_absent_body_counts_lost():
     assert h.status(0.0)["a"].lost == 1
 
 
-REAL = "/work/shared/data/motive/pathviewr_motive_1.23_3bodies.csv"
+from conftest import SHARED  # noqa: E402
+
+REAL = str(SHARED / "data" / "motive" / "pathviewr_motive_1.23_3bodies.csv")
 
 
 @pytest.mark.skipif(not __import__("os").path.exists(REAL), reason="real Motive export not present")
