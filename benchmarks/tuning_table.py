@@ -14,8 +14,7 @@ import numpy as np
 
 from swarm.config import load_scenario
 from swarm.formation import Formation
-from swarm.kinematic import settling_time, simulate
-from swarm.rotations import quat_to_matrix
+from swarm.kinematic import settling_time, simulate, total_disturbance_local
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,9 +24,7 @@ def run(s, label):
     norm = np.linalg.norm(r.errors, axis=1)
     # compare distances, not f, across rho: report the edge-length error in metres too
     dist_err = np.linalg.norm(r.errors[-1]) * s.formation.rho
-    f = s.formation
-    v = s.leader_velocity(float(r.t[-1]))
-    tot = np.array([quat_to_matrix(r.local_frames[i]).T @ (s.simulation.disturbance[i] - v) for i in f.followers])
+    tot = total_disturbance_local(s, r.local_frames, float(r.t[-1]))
     west = np.linalg.norm(r.w_hat[-1] - tot, axis=1).max()
     st = settling_time(r.t, norm)
     peak = np.linalg.norm(r.u, axis=2).max()

@@ -116,6 +116,15 @@ def simulate(
     )
 
 
+def total_disturbance_local(scenario: Scenario, local_frames: np.ndarray, t: float) -> np.ndarray:
+    """Q_i^T (w_i - v*(t)) per follower (n_f, 3): the constant total disturbance each follower's
+    estimate converges to (Theorem 3), in that follower's own frame."""
+    f, sim = scenario.formation, scenario.simulation
+    v = scenario.leader_velocity(float(t))
+    r = quat_to_matrix(np.asarray(local_frames)[f.followers])
+    return np.einsum("kji,kj->ki", r, sim.disturbance[f.followers] - v)
+
+
 def settling_time(t: np.ndarray, norm: np.ndarray, fraction: float = 0.05) -> float | None:
     """First time after which ``norm`` stays below ``fraction`` of its initial value; None if never."""
     thresh = fraction * norm[0]

@@ -10,7 +10,7 @@ import numpy as np
 
 from swarm import __version__
 from swarm.config import Scenario
-from swarm.kinematic import SimResult, settling_time
+from swarm.kinematic import SimResult, settling_time, total_disturbance_local
 
 
 def timeseries_header(scenario: Scenario) -> list[str]:
@@ -45,14 +45,8 @@ def summarize(scenario: Scenario, res: SimResult) -> dict:
     norm = np.linalg.norm(res.errors, axis=1)
     f = scenario.formation
     sim = scenario.simulation
-    q = res.local_frames
-    from swarm.rotations import quat_to_matrix
-
-    v_end = scenario.leader_velocity(float(res.t[-1]))
-    total = {}
-    for r, i in enumerate(f.followers):
-        # Theorem 3: the estimate tends to the total disturbance Q_i^T (w_i - v*) in i's frame
-        total[f.ids[i]] = (quat_to_matrix(q[i]).T @ (sim.disturbance[i] - v_end)).tolist()
+    tot = total_disturbance_local(scenario, res.local_frames, float(res.t[-1]))
+    total = {f.ids[i]: tot[r].tolist() for r, i in enumerate(f.followers)}
     return {
         "name": scenario.name,
         "version": __version__,

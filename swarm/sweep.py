@@ -396,8 +396,7 @@ def build_scenario(spec: RunSpec) -> Scenario:
 
 def metrics(scenario: Scenario, res) -> dict[str, Any]:
     """The per-run figures of merit (see docs/sweeps.md for their definitions)."""
-    from swarm.kinematic import settling_time
-    from swarm.rotations import quat_to_matrix
+    from swarm.kinematic import settling_time, total_disturbance_local
 
     f, sim = scenario.formation, scenario.simulation
     norm = np.linalg.norm(res.errors, axis=1)
@@ -408,11 +407,8 @@ def metrics(scenario: Scenario, res) -> dict[str, Any]:
     du = np.linalg.norm(np.diff(res.u[k0:], axis=0), axis=2)  # (T', n_f)
     span = float(t[-1] - t[k0])
     chatter = float(du.sum() / (len(f.followers) * span)) if span > 0 else float("nan")
-    v_end = scenario.leader_velocity(float(t[-1]))
-    est = 0.0
-    for r, i in enumerate(f.followers):
-        total = quat_to_matrix(res.local_frames[i]).T @ (sim.disturbance[i] - v_end)
-        est = max(est, float(np.linalg.norm(res.w_hat[-1, r] - total)))
+    total = total_disturbance_local(scenario, res.local_frames, float(t[-1]))
+    est = float(np.linalg.norm(res.w_hat[-1] - total, axis=1).max())
     out = {
         "disturbance_norm_max": float(np.linalg.norm(sim.disturbance, axis=1).max()),
         "error_norm_initial": float(norm[0]),
