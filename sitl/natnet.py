@@ -452,7 +452,9 @@ class NatNetServer:
         self.stats = dict(frames=0, sent=0, dropped=0, bad_packets=0, requests=0, pose_errors=0)
 
     # -- lifecycle --------------------------------------------------------------------------
-    def start(self) -> "NatNetServer":
+    def start(self, stream: bool = True) -> "NatNetServer":
+        """Bind the sockets and answer clients; with ``stream=False`` no frames are sent on the wall
+        clock: the owner calls :meth:`build_frame` and :meth:`send` on its own (simulated) clock."""
         if self._threads:
             raise RuntimeError("server already started")
         cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -467,10 +469,9 @@ class NatNetServer:
         self._cmd_sock, self._data_sock = cmd, data
         self._stop.clear()
         self._t_start = time.monotonic()
-        self._threads = [
-            threading.Thread(target=self._command_loop, name="natnet-command", daemon=True),
-            threading.Thread(target=self._stream_loop, name="natnet-stream", daemon=True),
-        ]
+        self._threads = [threading.Thread(target=self._command_loop, name="natnet-command", daemon=True)]
+        if stream:
+            self._threads.append(threading.Thread(target=self._stream_loop, name="natnet-stream", daemon=True))
         for th in self._threads:
             th.start()
         return self
@@ -620,6 +621,10 @@ class NatNetServer:
                 for key in [k for k, (_, seen, _) in self._clients.items() if seen < old]:
                     del self._clients[key]
             return [(key, via_cmd) for key, (_, _, via_cmd) in self._clients.items()]
+
+    def send(self, pkt: bytes) -> None:
+        """Transmit one frame packet to every client (or the multicast group)."""
+        self._send(pkt)
 
     def _send(self, pkt: bytes) -> None:
         for addr, via_cmd in self._targets():

@@ -1,0 +1,95 @@
+"""Plain-data description of a SITL swarm: what `sitl.runner.SitlSwarm` builds and runs.
+
+The ground station's config loader (``swarm/deployment.py``) turns the ``vehicles`` and ``sitl``
+sections of a YAML file into a :class:`SitlSpec`; tests build one directly.  Nothing here knows
+about the formation law.  Units: SI, world frame Z-up, angles in radians.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+from .config import WindConfig
+
+
+@dataclass(frozen=True)
+class LinkFaults:
+    """Per-link fault injection, applied in both directions (simulated seconds)."""
+
+    loss: float = 0.0  # probability that a datagram is dropped
+    latency: float = 0.0  # one-way delay, s
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """One simulated vehicle and its MAVLink endpoint (it binds ``host:port``)."""
+
+    name: str  # agent id
+    sysid: int
+    port: int
+    rigid_body: str  # mocap name
+    start: tuple[float, float, float]  # world Z-up, m (on the floor: z = 0)
+    compid: int = 1
+    host: str = "127.0.0.1"
+    start_yaw: float = 0.0  # world yaw at start, rad (counter-clockwise from +x)
+    heading_offset: float = 0.0  # rad: the vehicle's local NED frame is the world rotated by this about z
+    velocity_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)  # onboard velocity-estimate bias, world m/s
+    link: LinkFaults = field(default_factory=LinkFaults)
+    reboot_at: tuple[float, ...] = ()  # simulated times (s) at which this vehicle reboots
+
+
+@dataclass(frozen=True)
+class NatNetSpec:
+    """The OptiTrack-like pose stream of the SITL (see docs/natnet.md)."""
+
+    rate_hz: float = 120.0
+    command_port: int = 1510
+    data_port: int = 1511
+    host: str = "127.0.0.1"
+    up_axis: str = "z"
+    noise_pos: float = 0.0
+    noise_rot: float = 0.0
+    latency: float = 0.0
+    drop_prob: float = 0.0
+    occlusions: tuple[tuple[str, float, float], ...] = ()  # (rigid body, t0, t1) simulated s
+    version: str = "4.1"
+    multicast: bool = False
+
+
+@dataclass(frozen=True)
+class SitlSpec:
+    """A whole SITL swarm."""
+
+    vehicles: tuple[VehicleSpec, ...]
+    airframe: str = "crazyflie21"
+    gains: str = "crazyflie21_pid"
+    velocity_integral: bool = True
+    physics_rate_hz: float = 1000.0
+    wind: WindConfig = field(default_factory=WindConfig)
+    pos_noise: float = 0.0
+    vel_noise: float = 0.0
+    origin: tuple[float, float, float] = (47.397742, 8.545594, 488.0)  # lat deg, lon deg, alt m AMSL of world 0
+    params: dict[str, float] = field(default_factory=dict)  # initial parameter values for every vehicle
+    gcs_stream: tuple[str, int] | None = None  # also stream to this address (as ArduPilot SITL to :14550)
+    signing_key: bytes | None = None  # 32-byte MAVLink 2 secret key; never sent over a link
+    natnet: NatNetSpec | None = field(default_factory=NatNetSpec)
+    truth_path: str | None = None  # CSV of the true state, flushed as written
+    truth_rate_hz: float = 50.0
+    reboot_duration: float = 2.0  # s of silence (motors off) when a vehicle reboots
+    fuse_vision: bool = True  # VISION_POSITION_ESTIMATE / ATT_POS_MOCAP become the position estimate
+    emulate_gps: bool = True  # GPS_RAW_INT with a 3D fix (indoor vehicles report none; clients want one)
+    battery_remaining: float = 100.0  # initial state of charge, percent
+    seed: int = 0
+
+    def with_port_base(self, base: int) -> "SitlSpec":
+        """The same swarm with the k-th vehicle (config order) on port ``base + k``."""
+        from dataclasses import replace
+
+        return replace(self, vehicles=tuple(replace(v, port=base + k) for k, v in enumerate(self.vehicles)))
+
+    def describe(self) -> list[dict[str, Any]]:
+        return [dict(name=v.name, sysid=v.sysid, address=f"udpout:{v.host}:{v.port}") for v in self.vehicles]
+
+
+def vehicle_names(spec: SitlSpec) -> Sequence[str]:
+    return [v.name for v in spec.vehicles]
