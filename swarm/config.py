@@ -514,7 +514,9 @@ def parse_mocap(obj: Any, ctx: Ctx, top: dict[str, Any]) -> MocapConfig:
     if extra and kind not in LIVE_MOCAP_TYPES:
         raise ctx.fail("mocap", f"unknown key(s) {', '.join(sorted(extra))} (allowed: {', '.join(sorted(MOCAP_COMMON_KEYS))})")
     ids = [str(a) for a in (top.get("formation", {}) or {}).get("agents", [])]
-    bodies_raw = m.get("bodies", {})
+    bodies_raw = m.get("bodies")
+    if bodies_raw is None and isinstance(top.get("vehicles"), dict):  # default: the vehicles' rigid_body names
+        bodies_raw = {k: v.get("rigid_body") for k, v in top["vehicles"].items() if isinstance(v, dict)}
     if not isinstance(bodies_raw, dict) or not bodies_raw:
         raise ctx.fail("mocap.bodies", "expected a mapping {agent id: rigid body name}")
     bodies: dict[str, str] = {}
@@ -547,3 +549,6 @@ def parse_mocap(obj: Any, ctx: Ctx, top: dict[str, Any]) -> MocapConfig:
 
 
 register_section("mocap", parse_mocap)
+
+# The deployment sections (vehicles, sitl, signing) live in swarm.deployment and register themselves.
+from swarm import deployment as _deployment  # noqa: E402,F401
