@@ -1,4 +1,4 @@
-"""Parameter sweeps: many kinematic runs of one base scenario, one CSV row per run.
+"""Parameter sweeps: many runs of one base scenario (kinematic or quadrotor model), one CSV row per run.
 
 A sweep file (schema in docs/sweeps.md) names a base scenario and the axes to vary: named law
 ``variants``, a cartesian ``grid`` and seeded ``random`` draws, crossed with each other and with
@@ -28,6 +28,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from swarm.config import (
+    MODELS,
     Ctx,
     Scenario,
     _load_yaml,
@@ -39,12 +40,10 @@ from swarm.config import (
 )
 from swarm.errors import ConfigError, GeometryFault, UserError
 
-QUADROTOR_MSG = "model quadrotor needs the SITL dynamics (not available yet)"
-
 #: Axes a sweep may vary, with their kind.
 FLOAT_AXES = ("kp", "ke", "alpha", "rho", "disturbance_magnitude", "initial_std")
 SEED_AXES = ("disturbance_seed", "initial_seed", "frames_seed")
-AXES = FLOAT_AXES + SEED_AXES + ("disturbance_direction",)
+AXES = FLOAT_AXES + SEED_AXES + ("disturbance_direction", "model")
 SEED_MAX = 2**31 - 1
 
 PARAM_COLUMNS = [
@@ -110,6 +109,10 @@ def _check_axis_value(ctx: Ctx, where: str, axis: str, v: Any, dim: int) -> Any:
         if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= SEED_MAX:
             raise ctx.fail(where, f"expected an integer seed in [0, {SEED_MAX}], got {v!r}")
         return int(v)
+    if axis == "model":
+        if v not in MODELS:
+            raise ctx.fail(where, f"unknown model {v!r} (known: {', '.join(MODELS)})")
+        return v
     # disturbance_direction
     if v in ("base", "random"):
         return v
@@ -205,19 +208,13 @@ def load_sweep(path: str | Path) -> Sweep:
     if not name:
         raise ctx.fail("name", "expected a non-empty string")
     model = top.get("model", None)
-    if model == "quadrotor":
-        raise ctx.fail("model", QUADROTOR_MSG)
-    if model not in (None, "kinematic"):
-        raise ctx.fail("model", f"unknown model {model!r} (known: kinematic; quadrotor needs the SITL dynamics)")
+    if model is not None and model not in MODELS:
+        raise ctx.fail("model", f"unknown model {model!r} (known: {', '.join(MODELS)})")
     if not isinstance(top["base"], str) or not top["base"].strip():
         raise ctx.fail("base", f"expected a path to a scenario file, got {top['base']!r}")
     base_path = (path.parent / top["base"]).resolve()
     if not base_path.is_file():
         raise ctx.fail("base", f"no such scenario file {base_path}")
-    base_raw = _load_yaml(base_path)
-    if isinstance(base_raw, dict) and isinstance(base_raw.get("simulation"), dict):
-        if base_raw["simulation"].get("model") == "quadrotor":
-            raise ConfigError(f"{base_path}: simulation.model: {QUADROTOR_MSG}")
     from swarm.config import load_scenario
 
     base = load_scenario(base_path, require_simulation=True)
@@ -243,9 +240,13 @@ def load_sweep(path: str | Path) -> Sweep:
         raise ctx.fail("repeats", f"expected an integer >= 1, got {repeats!r}")
 
     owner: dict[str, str] = {}
+    if model is not None:
+        owner["model"] = "model (top level)"
 
     def claim(axis: str, where: str) -> None:
         if axis in owner and owner[axis] != where.split(".")[0]:
+            if owner[axis] == "model (top level)":
+                raise ctx.fail(where, "model is already set by the top-level model key: each axis is set in one place only")
             raise ctx.fail(where, f"{axis} is already set in {owner[axis]}: each axis is set in one place only")
         owner[axis] = where.split(".")[0]
 
@@ -308,6 +309,7 @@ def load_sweep(path: str | Path) -> Sweep:
         "kp": c.kp, "ke": c.ke, "alpha": c.alpha, "rho": base.formation.rho,
         "disturbance_magnitude": None, "disturbance_direction": "base", "disturbance_seed": 0,
         "initial_std": 0.0, "initial_seed": 0, "frames_seed": None,
+        "model": model if model is not None else sim.model,
     }
     runs: list[RunSpec] = []
     grid_names = [a for a, _ in grid_axes]
@@ -321,7 +323,7 @@ def load_sweep(path: str | Path) -> Sweep:
         p.update(dvals)
         params = {
             "sweep": name, "variant": vname, "law": law_class(p["alpha"], p["ke"]), "draw": draw, "repeat": rep,
-            "model": "kinematic", "duration": duration, "dt": dt,
+            "model": p["model"], "duration": duration, "dt": dt,
         }
         params.update({a: p[a] for a in PARAM_COLUMNS if a in p})
         rid = _run_id(params, base_raw, sample_dt)
@@ -355,11 +357,20 @@ def build_scenario(spec: RunSpec) -> Scenario:
     raw["control"] = dict(raw["control"], kp=p["kp"], ke=p["ke"], alpha=p["alpha"])
     control = parse_control(ctx, raw["control"])
     motion = parse_leaders_motion(ctx, raw.get("leaders_motion"))
-    rs = dict(raw["simulation"], duration=p["duration"], dt=p["dt"])
+    rs = dict(raw["simulation"], duration=p["duration"], dt=p["dt"], model=p.get("model", "kinematic"))
     if spec.sample_dt is not None:
         rs["sample_dt"] = spec.sample_dt
     if p["frames_seed"] is not None:
-        rs["local_frames"], rs["seed"] = "random", p["frames_seed"]
+        # random_yaw in the base stays yaw-only, so both models of a model axis get the same frames
+        spec_frames = "random_yaw" if raw["simulation"].get("local_frames") == "random_yaw" else "random"
+        rs["local_frames"], rs["seed"] = spec_frames, p["frames_seed"]
+    if rs["model"] == "quadrotor" and p.get("repeat"):
+        # repeats of a quadrotor run draw other turbulence and measurement noise (kinematic runs have none)
+        q = dict(rs.get("quadrotor") or {})
+        seed = q.get("seed", 0)
+        if isinstance(seed, int) and not isinstance(seed, bool):
+            q["seed"] = seed + int(p["repeat"])
+        rs["quadrotor"] = q
     base_sim = parse_simulation(ctx, rs, formation)
     ids, d, fol = formation.ids, formation.dimension, formation.followers
     if p["initial_std"] > 0:
@@ -427,7 +438,7 @@ def metrics(scenario: Scenario, res) -> dict[str, Any]:
 
 def execute_run(spec: RunSpec) -> dict[str, Any]:
     """Run one spec; always returns a full row (failures recorded in ``failure``), never raises."""
-    from swarm.kinematic import simulate
+    from swarm import kinematic, quadrotor
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {c: None for c in COLUMNS}
@@ -438,12 +449,17 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
         sim = scenario.simulation
         if sim is not None:
             row["disturbance_norm_max"] = float(np.linalg.norm(sim.disturbance, axis=1).max())
-        res = simulate(scenario, progress=False)
+        if sim.model == "quadrotor":
+            res = quadrotor.simulate_quadrotor(scenario, progress=False)
+        else:
+            res = kinematic.simulate(scenario, progress=False)
         row.update(metrics(scenario, res))
     except ConfigError as exc:
         row["failure"] = f"invalid: {exc}"
     except GeometryFault as exc:
         row["failure"] = f"geometry fault: {exc}"
+    except quadrotor.FlightFault as exc:
+        row["failure"] = f"crash: {exc}"
     except Exception as exc:  # noqa: BLE001 - a sweep records every failure and goes on
         row["failure"] = f"error: {type(exc).__name__}: {exc}"
     if row["failure"]:

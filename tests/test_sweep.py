@@ -12,7 +12,7 @@ from swarm.cli import main
 from swarm.config import Ctx, load_scenario, parse_control, parse_simulation
 from swarm.errors import ConfigError, GeometryFault
 from swarm.kinematic import settling_time, simulate
-from swarm.sweep import COLUMNS, build_scenario, execute_run, load_sweep, run_sweep
+from swarm.sweep import COLUMNS, METRIC_COLUMNS, build_scenario, execute_run, load_sweep, run_sweep
 
 SHORT = {"duration": 2.0, "dt": 0.002}
 
@@ -166,8 +166,14 @@ def test_dask_results_equal_local_results_run_for_run(tmp_path):
 
 
 def test_sweep_file_errors_name_file_and_field(tmp_path, capsys):
-    with pytest.raises(ConfigError, match=r"s\.yaml: model: model quadrotor needs the SITL dynamics \(not available yet\)"):
-        load_sweep(_write(tmp_path, {"model": "quadrotor"}))
+    with pytest.raises(ConfigError, match=r"s\.yaml: model: unknown model 'sitl' \(known: kinematic, quadrotor\)"):
+        load_sweep(_write(tmp_path, {"model": "sitl"}))
+    with pytest.raises(ConfigError, match=r"s\.yaml: grid\.model\[1\]: unknown model 'quad'"):
+        load_sweep(_write(tmp_path, {"grid": {"model": ["kinematic", "quad"]}}))
+    with pytest.raises(ConfigError, match=r"s\.yaml: grid\.model: model is already set by the top-level model key"):
+        load_sweep(_write(tmp_path, {"model": "kinematic", "grid": {"model": ["kinematic", "quadrotor"]}}))
+    with pytest.raises(ConfigError, match=r"random\.model: uniform draws numbers: use choice or random for model"):
+        load_sweep(_write(tmp_path, {"random": {"n": 2, "model": {"uniform": [0, 1]}}}))
     with pytest.raises(ConfigError, match=r"s\.yaml: grid\.gain: unknown axis"):
         load_sweep(_write(tmp_path, {"grid": {"gain": [1]}}))
     with pytest.raises(ConfigError, match=r"random\.alpha: alpha is already set in grid"):
@@ -176,14 +182,6 @@ def test_sweep_file_errors_name_file_and_field(tmp_path, capsys):
         load_sweep(_write(tmp_path, {"random": {"n": 2, "kp": {"uniform": [2, 1]}}}))
     with pytest.raises(ConfigError, match=r"s\.yaml: base: no such scenario file"):
         load_sweep(_write(tmp_path, {}, base="nope.yaml"))
-    # a base scenario that asks for the quadrotor model
-    from tests.conftest import PAPER
-
-    base = yaml.safe_load((PAPER / "fig3_tetrahedron_3d.yaml").read_text())
-    base["simulation"]["model"] = "quadrotor"
-    (tmp_path / "quad.yaml").write_text(yaml.safe_dump(base))
-    with pytest.raises(ConfigError, match=r"quad\.yaml: simulation\.model: model quadrotor needs the SITL"):
-        load_sweep(_write(tmp_path, {}, base="quad.yaml", paper=tmp_path))
     # through the CLI: exit 2, one line
     bad = _write(tmp_path, {"repeats": 0})
     assert main(["sweep", str(bad), "--out", str(tmp_path / "o")]) == 2
@@ -205,3 +203,50 @@ def test_cli_sweep_then_plot(tmp_path, capsys):
     assert str(out / "sweep_by_law.png") in printed
     assert str(out / "sweep_vs_disturbance_magnitude.png") in printed
     assert (out / "sweep_by_law.png").stat().st_size > 10000
+
+
+def test_model_axis_runs_both_models_with_identical_columns(tmp_path, paper_dir):
+    from swarm.quadrotor import simulate_quadrotor
+
+    p = _write(tmp_path, {"grid": {"model": ["kinematic", "quadrotor"]}, "repeats": 2, "sample_dt": 0.01,
+                          "dt": 0.001, "random": {"n": 1, "seed": 3, "frames_seed": "random"}},
+               base="fig3_tetrahedron_3d_quadrotor.yaml")
+    sw = load_sweep(p)
+    assert [r.params["model"] for r in sw.runs] == ["kinematic"] * 2 + ["quadrotor"] * 2
+    out = tmp_path / "out"
+    counts = run_sweep(sw, out, workers=1, progress=False)
+    assert counts == {"total": 4, "skipped": 0, "ran": 4, "failed": 0}
+    with open(out / "sweep.csv", newline="") as fh:
+        header = next(csv.reader(fh))
+    assert header == COLUMNS
+    rows = _rows(out / "sweep.csv")
+    assert all(set(r) == set(COLUMNS) and r["failure"] == "" for r in rows)
+    by = {(r["model"], r["repeat"]): r for r in rows}
+    for c in METRIC_COLUMNS:
+        if c != "failure":
+            assert all(by[k][c] != "" for k in by if c != "settling_time_s"), c
+    assert by[("kinematic", "0")]["steps"] == by[("quadrotor", "0")]["steps"] == "2000"  # Euler / physics steps
+    # kinematic repeats are identical; quadrotor repeats fly other turbulence (the base has wind)
+    assert by[("kinematic", "0")]["error_norm_final"] == by[("kinematic", "1")]["error_norm_final"]
+    assert by[("quadrotor", "0")]["error_norm_final"] != by[("quadrotor", "1")]["error_norm_final"]
+    # a quadrotor row is exactly a direct simulate_quadrotor() of the run's scenario
+    spec = next(r for r in sw.runs if r.params["model"] == "quadrotor" and r.params["repeat"] == 0)
+    s = build_scenario(spec)
+    assert s.simulation.model == "quadrotor" and s.simulation.quadrotor.seed == 0
+    res = simulate_quadrotor(s, progress=False)
+    assert float(by[("quadrotor", "0")]["error_norm_final"]) == np.linalg.norm(res.errors[-1])
+    # the base's random_yaw frames: both models fly the same yaw-only frames of frames_seed
+    kin = build_scenario(next(r for r in sw.runs if r.params["model"] == "kinematic"))
+    assert np.array_equal(kin.simulation.local_frames, s.simulation.local_frames)
+    assert kin.simulation.local_frames_spec == "random_yaw"
+    assert build_scenario(sw.runs[3]).simulation.quadrotor.seed == 1
+
+
+def test_crashes_are_recorded_failures(tmp_path):
+    # the paper's |w| = 3.5 m/s on quadrotors at kp 0.1: follower 4 hits the floor (1 m below z = 0)
+    sw = load_sweep(_write(tmp_path, {"model": "quadrotor", "duration": 6.0, "dt": 0.001,
+                                      "fixed": {"kp": 0.1, "ke": 0.1}}))
+    row = execute_run(sw.runs[0])
+    assert row["failure"].startswith("crash: agent 4 hit the floor at t = 2.")
+    assert row["model"] == "quadrotor" and row["error_norm_final"] is None
+    assert set(row) == set(COLUMNS)
