@@ -7,6 +7,7 @@ ground station register their own top-level sections with :func:`register_sectio
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -537,6 +538,14 @@ def parse_simulation(ctx: Ctx, obj: Any, formation: Formation) -> SimulationConf
     )
 
 
+@functools.lru_cache(maxsize=32)
+def sitl_params(kind: str, name: str) -> Any:
+    """The SITL's Airframe (kind 'airframe') or PidGains ('gains') of a name or path, loaded once per process."""
+    from sitl.config import Airframe, PidGains
+
+    return (Airframe if kind == "airframe" else PidGains).load(name)
+
+
 QUADROTOR_KEYS = {
     "control_rate", "floor", "settle_time", "airframe", "gains", "velocity_integral", "leader_kp", "altitude_kp",
     "position_noise", "seed", "wind",
@@ -570,10 +579,8 @@ def _parse_quadrotor(
         v = q.get(key, getattr(dflt, key))
         if not isinstance(v, str) or not v.strip():
             raise ctx.fail(f"{w}.{key}", f"expected a name in sitl/airframes/ or a YAML path, got {v!r}")
-        from sitl.config import Airframe, PidGains
-
         try:
-            (Airframe if key == "airframe" else PidGains).load(v)
+            sitl_params(key, v)
         except FileNotFoundError as exc:
             raise ctx.fail(f"{w}.{key}", str(exc)) from None
         except (KeyError, TypeError, ValueError) as exc:

@@ -35,7 +35,7 @@ import time
 
 import numpy as np
 
-from swarm.config import Scenario
+from swarm.config import Scenario, sitl_params
 from swarm.controller import FormationController
 from swarm.formation import f_of_positions
 from swarm.kinematic import SimResult
@@ -63,13 +63,13 @@ def leader_displacement(scenario: Scenario, t: float) -> np.ndarray:
 
 def make_bank(scenario: Scenario, local_frames: np.ndarray):
     """The VehicleBank of a scenario's quadrotor model, at the initial positions (bank frame), disarmed."""
-    from sitl.config import PidGains
     from sitl.vehicles import VehicleBank
 
     sim = scenario.simulation
     qc = sim.quadrotor
-    gains = PidGains.load(qc.gains, velocity_integral_xy=qc.velocity_integral_xy,
-                          velocity_integral_z=qc.velocity_integral_z)
+    gains = sitl_params("gains", qc.gains).replace(
+        velocity_integral_xy=qc.velocity_integral_xy, velocity_integral_z=qc.velocity_integral_z
+    )
     wind = qc.wind
     if wind is not None and wind.gusts:  # gust onsets are in scenario time; the bank's clock starts at -settle
         wind = dataclasses.replace(
@@ -78,7 +78,7 @@ def make_bank(scenario: Scenario, local_frames: np.ndarray):
     offset = np.array([0.0, 0.0, qc.floor])
     return VehicleBank(
         scenario.formation.n,
-        airframe=qc.airframe,
+        airframe=sitl_params("airframe", qc.airframe),
         gains=gains,
         wind=wind if wind is not None else None,
         physics_rate_hz=1.0 / sim.dt,
@@ -110,8 +110,7 @@ def simulate_quadrotor(
         raise ValueError("the quadrotor model needs yaw-only local frames (rotations about z)")
     fol, lead = f.followers, f.leaders
     r_f = np.ascontiguousarray(r_all[fol])  # (n_f, 3, 3) local -> world
-    yaw = yaw_of_quat(frames)
-    yaw_f, yaw_l = yaw[fol], yaw[lead]
+    yaw = yaw_of_quat(frames)  # each vehicle holds its frame's yaw (leaders: identity, 0)
     ctrl = FormationController(f, scenario.control, frames)
     d = f.dimension
     offset = np.array([0.0, 0.0, qc.floor])  # scenario = bank + offset
@@ -168,6 +167,7 @@ def simulate_quadrotor(
             tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(z_axis_up[i])))))
             raise FlightFault(f"agent {a} tilted {tilt:.0f} deg (> {MAX_TILT_DEG:.0f}) at t = {t:.3f} s: lost control")
 
+    v_cmd = np.zeros((f.n, 3))
     t_prev = 0.0
     for c in range(n_ctrl):
         t = (bank.k - k0) * dt_phys
@@ -177,14 +177,13 @@ def simulate_quadrotor(
         t_prev = t
         if c % every == 0:
             record(t, p_true, u)
-        v_f = np.einsum("kij,kj->ki", r_f, u)
+        v_cmd[fol] = np.einsum("kij,kj->ki", r_f, u)  # local -> world
         if d == 2:
-            v_f[:, 2] = qc.altitude_kp * (z_ref_f - p_meas[fol, 2])
-        bank.set_velocity_target(fol, v_f, yaw=yaw_f)
-        v_l = scenario.leader_velocity(t) + qc.leader_kp * (
+            v_cmd[fol, 2] = qc.altitude_kp * (z_ref_f - p_meas[fol, 2])
+        v_cmd[lead] = scenario.leader_velocity(t) + qc.leader_kp * (
             p0_lead + leader_displacement(scenario, t) - p_meas[lead]
         )
-        bank.set_velocity_target(lead, v_l, yaw=yaw_l)
+        bank.set_velocity_target(None, v_cmd, yaw=yaw)  # one call for the whole swarm
         t_next = min((c + 1) / rate, duration)
         bank.step(max(0, min(total_steps, int(round(t_next / dt_phys))) - (bank.k - k0)))
         check((bank.k - k0) * dt_phys)
