@@ -46,29 +46,6 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     return r
 
 
-def matrix_to_quat(r: np.ndarray) -> np.ndarray:
-    """(n, 4) quaternions [w, x, y, z] (w >= 0) of rotation matrices (n, 3, 3)."""
-    r = np.asarray(r, float).reshape(-1, 3, 3)
-    out = np.empty((r.shape[0], 4))
-    for k, m in enumerate(r):  # n is small (vehicles); branchy Shepperd method
-        tr = m[0, 0] + m[1, 1] + m[2, 2]
-        if tr > 0:
-            s = 2.0 * np.sqrt(tr + 1.0)
-            q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-        elif m[1, 1] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-        else:
-            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-        q = np.asarray(q)
-        out[k] = q if q[0] >= 0 else -q
-    return out
-
-
 def attitude_ned(quat_world_flu: np.ndarray, m_world_ned: np.ndarray) -> np.ndarray:
     """(n, 3, 3) rotation FRD body -> local NED: ``M R_world<-flu diag(1,-1,-1)``."""
     return m_world_ned @ quat_to_matrix(quat_world_flu) @ FLU_FRD

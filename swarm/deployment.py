@@ -36,8 +36,9 @@ class VehicleLink:
     compid: int
     mavlink: str  # pymavlink connection string
     rigid_body: str
-    body_rotation: np.ndarray  # (4,) [w, x, y, z]: rigid-body frame -> vehicle body (FLU) frame
+    body_rotation: np.ndarray  # (4,) [w, x, y, z]: the vehicle body (FLU) axes expressed in the rigid body's
     baud: int | None = None
+    heading_offset_deg: float = 0.0  # expected angle of the vehicle's NED frame from the world (pre-flight check)
 
     @property
     def udp_port(self) -> int | None:
@@ -117,7 +118,7 @@ def parse_vehicles(obj: Any, ctx: Ctx, top: dict[str, Any]) -> dict[str, Vehicle
         w = f"vehicles.{a}"
         if ids is not None and a not in ids:
             raise ctx.fail(w, f"unknown agent {a} (agents: {', '.join(ids)})")
-        d = check_keys(ctx, w, v, {"sysid", "mavlink", "rigid_body"}, {"compid", "baud", "body_rotation"})
+        d = check_keys(ctx, w, v, {"sysid", "mavlink", "rigid_body"}, {"compid", "baud", "body_rotation", "heading_offset_deg"})
         sysid = _int_in(ctx, f"{w}.sysid", d["sysid"], 1, 254)
         compid = _int_in(ctx, f"{w}.compid", d.get("compid", 1), 1, 255)
         ep = parse_endpoint(ctx, f"{w}.mavlink", d["mavlink"])
@@ -136,7 +137,8 @@ def parse_vehicles(obj: Any, ctx: Ctx, top: dict[str, Any]) -> dict[str, Vehicle
             if abs(nq - 1.0) > 1e-3:
                 raise ctx.fail(f"{w}.body_rotation", f"quaternion [w, x, y, z] must have norm 1, got {nq:.6g}")
             q = q / nq
-        out[a] = VehicleLink(a, sysid, compid, ep, str(rb).strip(), np.asarray(q, float).reshape(4), baud)
+        hdg = as_float(ctx, f"{w}.heading_offset_deg", d.get("heading_offset_deg", 0.0))
+        out[a] = VehicleLink(a, sysid, compid, ep, str(rb).strip(), np.asarray(q, float).reshape(4), baud, hdg)
     if ids is not None:
         missing = [a for a in ids if a not in out]
         if missing:
@@ -374,7 +376,7 @@ def build_sitl_spec(ctx: Ctx, obj: Any, vehicles: dict[str, VehicleLink], top: d
 
     yaw0 = _per_agent(ctx, "sitl.start_yaw_deg", d.get("start_yaw_deg", 0.0), ids, deg, 0.0)
     seed = _int_in(ctx, "sitl.seed", d.get("seed", 0), 0, 2**31 - 1)
-    ho = d.get("heading_offset_deg", 0.0)
+    ho = d.get("heading_offset_deg", {a: vehicles[a].heading_offset_deg for a in ids})
     if ho == "random":
         rng = np.random.default_rng([seed, 3])
         heading = {a: float(rng.uniform(-math.pi, math.pi)) for a in ids}
@@ -508,3 +510,6 @@ def load_sitl_spec(path: str | Path, port_base: int | None = None, with_signing:
 register_section("vehicles", parse_vehicles)
 register_section("sitl", parse_sitl)
 register_section("signing", parse_signing)
+
+# The daemon sections (flight, limits, relay_mocap) register themselves too.
+from swarm import flight_config as _flight_config  # noqa: E402,F401

@@ -259,6 +259,47 @@ class LiveSource:
             self._start()  # raises UserError when the server does not answer again
             self.restarts += 1
 
+    def fileno(self) -> int:
+        """The child's frame pipe, for ``select`` in an event loop (see :meth:`poll`)."""
+        if self._proc is None:
+            raise UserError(f"{self.label} source is closed")
+        return self._proc.stdout.fileno()
+
+    def poll(self) -> list[PoseFrame]:
+        """Every frame that has arrived, without blocking (for an event loop that selects on
+        :meth:`fileno`). A dead client raises UserError (or restarts, with ``reconnect``)."""
+        frames: list[PoseFrame] = []
+        if self._proc is None:
+            return frames
+        fd = self._proc.stdout.fileno()
+        while True:
+            ready, _, _ = select.select([fd], [], [], 0.0)
+            if not ready:
+                break
+            chunk = os.read(fd, 1 << 20)
+            if not chunk:
+                self._eof = True
+                break
+            self._buf += chunk
+        while b"\n" in self._buf:
+            line, self._buf = self._buf.split(b"\n", 1)
+            try:
+                msg = json.loads(line)
+            except ValueError:
+                continue
+            if "t" in msg:
+                frames.append(self._frame(msg))
+            elif "error" in msg:
+                raise UserError(f"{self.label} client for {self.host}: {msg['error']}")
+        if self._eof:
+            code = self._exit_code()
+            if not self.reconnect:
+                raise UserError(f"{self.label} client for {self.host} died (code {code})")
+            self._kill()
+            self._start()
+            self.restarts += 1
+        return frames
+
     def _frame(self, msg: dict) -> PoseFrame:
         got = msg.get("b", {})
         out: dict[str, BodyPose] = {}

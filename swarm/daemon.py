@@ -1,0 +1,811 @@
+"""`FlightDaemon`: fly the FTISS formation on MAVLink vehicles from live mocap (docs/daemon.md).
+
+Phases: connect -> pre-flight checks -> GUIDED, arm, take off -> verified hover -> fix each
+vehicle's local NED frame (Q_i) -> fly to the start positions -> formation (the law on every mocap
+frame) -> land all, wait for touchdown and disarm -> report.  Any failure path lands (or stops)
+the vehicles: failsafes raise `Abort`, which `run()` turns into landing everything; an unexpected
+exception lands everything before it propagates.  One thread, one event loop (`_pump`): mocap
+frames, MAVLink messages, the 1 Hz GCS heartbeat, the >= 10 Hz setpoint keep-alive, mocap relay,
+failsafe checks and the status display.  The data path per frame is
+mocap frame -> FormationController (bearings -> law) -> setpoints -> links.
+"""
+from __future__ import annotations
+
+import math
+import select
+import signal
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm import ned
+from swarm.clock import SimClock, WallClock
+from swarm.config import Scenario
+from swarm.controller import FormationController
+from swarm.errors import GeometryFault, UserError
+from swarm.flight_config import FlightConfig, Limits, RelayMocap
+from swarm.formation import f_of_positions
+from swarm.kinematic import settling_time
+from swarm.link import MODE_NAMES, VehicleLink, mavlink
+from swarm.mocap.health import MocapHealth
+from swarm.recorder import RunRecorder
+
+
+class Abort(Exception):
+    """A failsafe or a refusal during flight: land all (except ``exclude``), optionally braking first."""
+
+    def __init__(self, reason: str, exclude: tuple[int, ...] = (), brake: bool = False, estop: bool = False):
+        super().__init__(reason)
+        self.reason = reason
+        self.exclude = exclude
+        self.brake = brake
+        self.estop = estop
+
+
+@dataclass
+class Vehicle:
+    """The daemon's view of one agent's vehicle."""
+
+    k: int
+    agent: str
+    link: VehicleLink
+    body: str
+    leader: bool
+    expected_heading: float = 0.0  # rad
+    h: float | None = None  # measured heading offset (rad), fixed before the formation phase
+    yaw_hold: float = 0.0  # NED yaw sent with every setpoint
+    origin: np.ndarray | None = None  # world position of the vehicle's LOCAL_NED origin
+    M: np.ndarray = field(default_factory=lambda: np.eye(3))
+    braking: bool = False
+    hold_ned: np.ndarray | None = None
+    last_sp: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    max_speed: float = 0.0
+    heading_warned: float = -1e9
+
+
+class FlightDaemon:
+    def __init__(self, scenario: Scenario, out: Path, *, dry_run: bool = False, signing_key: bytes | None = None,
+                 status: bool = True, mocap_source=None, duration: float | None = None):
+        self.s = scenario
+        self.f = scenario.formation
+        sec = scenario.sections
+        if "vehicles" not in sec:
+            raise UserError(f"{scenario.path}: a deployment needs a vehicles section")
+        if "mocap" not in sec:
+            raise UserError(f"{scenario.path}: a deployment needs a mocap section")
+        self.vehicles_cfg = sec["vehicles"]
+        self.mocap_cfg = sec["mocap"]
+        self.fc: FlightConfig = sec.get("flight") or FlightConfig()
+        if duration is not None:
+            self.fc = replace(self.fc, duration=duration)
+        self.lim: Limits = sec.get("limits") or Limits()
+        self.relay: RelayMocap = sec.get("relay_mocap") or RelayMocap()
+        self.dry_run = dry_run
+        self.signing_key = signing_key
+        self.show_status = status
+        self.out = Path(out)
+        self.clock = SimClock() if self.fc.clock == "sim" else WallClock()
+        if (Path(out) / "events.jsonl").exists():
+            raise UserError(f"{out} already holds a run; choose another --out (nothing is overwritten)")
+        self.rec = RunRecorder(self.out, self.f.ids, list(self.f.followers),
+                               [self.f.edge_label(k) for k in range(self.f.m)])
+        self.rec.write_config(scenario.raw)
+        self.phase = "init"
+        self.failsafes: list[dict[str, Any]] = []
+        self.interrupts = 0
+        self.landing = False
+        self._src = mocap_source
+        self.vehicles: list[Vehicle] = []
+        n = self.f.n
+        self.pos = np.full((n, 3), np.nan)
+        self.quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        self.seen = np.full(n, -math.inf)  # run time of each body's last valid pose
+        self.vel = np.zeros((n, 3))
+        self._vref_t = np.full(n, -math.inf)
+        self._vref_p = np.zeros((n, 3))
+        self.health = MocapHealth([str(a) for a in self.f.ids], max_speed=self.mocap_cfg.max_speed)
+        self.frames = 0
+        self._timers: dict[str, float] = {}
+        self.controller: FormationController | None = None
+        self.latencies: list[float] = []
+        self.cpu: list[float] = []
+        self.err_t: list[float] = []
+        self.err_norm: list[float] = []
+        self._last_status = 0.0
+        self._law_t_prev: float | None = None
+        self._formation_t0: float | None = None
+        self._plan: dict[int, np.ndarray] = {}
+        self._integ = np.zeros((n, 3))
+        self._last_frame_wall = None
+        self.u_last = np.zeros((len(self.f.followers), 3))
+        self.summary: dict[str, Any] = {}
+
+    # ================================================================== entry point
+    def run(self) -> dict[str, Any]:
+        old = signal.getsignal(signal.SIGINT)
+        signal.signal(signal.SIGINT, self._on_sigint)
+        status = "ok"
+        try:
+            try:
+                self._connect()
+                self._preflight()
+                if self.dry_run:
+                    self._dry_run_formation()
+                else:
+                    self._takeoff()
+                    self._hover()
+                    self._fix_frames()
+                    self._goto_start()
+                    self._formation()
+                    self._land_all("end of run")
+            except Abort as a:
+                status = f"aborted: {a.reason}"
+                self.failsafes.append({"t": self.now() if self.clock.ready else None, "phase": self.phase,
+                                       "reason": a.reason})
+                self._event("failsafe", a.reason)
+                if a.estop:
+                    self._estop_all(a.reason)
+                else:
+                    self._land_all(a.reason, exclude=a.exclude, brake=a.brake)
+            except UserError as e:
+                status = f"refused: {e}"
+                self._event("refused", str(e))
+                self._land_all(str(e))
+                raise
+            except BaseException as e:  # a bug, or KeyboardInterrupt outside the pump: land first
+                status = f"error: {type(e).__name__}: {e}"
+                self._event("exception", "".join(traceback.format_exception_only(type(e), e)).strip())
+                self._land_all(f"exception {type(e).__name__}")
+                raise
+        finally:
+            signal.signal(signal.SIGINT, old)
+            self._finish(status)
+        return self.summary
+
+    # ================================================================== I/O loop
+    def _on_sigint(self, signum, frame) -> None:
+        self.interrupts += 1
+        if self.interrupts >= 2:
+            self._estop_all("second Ctrl-C")
+            raise KeyboardInterrupt
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    def _event(self, kind: str, text: str = "", **extra) -> None:
+        e = self.rec.event(self.now() if self.clock.ready else None, kind, text, **extra)
+        if self.show_status and kind not in ("ack", "param"):
+            print(f"[{e['t'] if e['t'] is not None else '-':>9}] {kind}: {text}", flush=True)
+
+    def _due(self, name: str, period: float) -> bool:
+        t = time.monotonic()
+        if t >= self._timers.get(name, 0.0):
+            self._timers[name] = t + period
+            return True
+        return False
+
+    def _pump(self, timeout: float = 0.0) -> None:
+        """Handle every input for about ``timeout`` wall seconds (at least one pass)."""
+        deadline = time.monotonic() + timeout
+        fds = [v.link.fileno() for v in self.vehicles if v.link.fileno() is not None]
+        src_fd = self._src.fileno() if self._src is not None else None
+        if src_fd is not None:
+            fds.append(src_fd)
+        while True:
+            left = deadline - time.monotonic()
+            wait = max(0.0, min(left, 0.01))
+            try:
+                ready = select.select(fds, [], [], wait)[0] if fds else []
+            except InterruptedError:
+                ready = []
+            wall = time.monotonic()
+            for v in self.vehicles:
+                v.link.poll(wall)
+            if src_fd is not None and src_fd in ready:
+                for fr in self._src.poll():
+                    self._on_frame(fr)
+            self._periodic()
+            if self.interrupts == 1 and not self.landing:
+                raise Abort("Ctrl-C: land all")
+            if time.monotonic() >= deadline:
+                return
+
+    def _on_message(self, link: VehicleLink, msg) -> None:
+        kind = msg.get_type()
+        if kind == "SYSTEM_TIME":
+            self.clock.sample(msg.time_unix_usec * 1e-6, time.monotonic())
+        elif kind == "COMMAND_ACK":
+            self.rec.event(None, "ack", vehicle=link.name, command=int(msg.command), result=int(msg.result))
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
+            self._event("statustext", f"{link.name}: {text.rstrip(chr(0))}")
+        elif kind == "HEARTBEAT" and msg.get_srcSystem() == link.sysid:
+            prev = getattr(link, "_last_mode", None)
+            mode = (int(msg.custom_mode), bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED))
+            if prev is not None and prev != mode:
+                self._event("vehicle", f"{link.name}: mode {MODE_NAMES.get(mode[0], mode[0])}, "
+                                       f"{'armed' if mode[1] else 'disarmed'}")
+            link._last_mode = mode
+
+    def _on_frame(self, fr) -> None:
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        t = self.clock.at(fr.t) if self.clock.ready else 0.0
+        n = self.f.n
+        pos = np.full((n, 3), np.nan)
+        quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        valid = np.zeros(n, dtype=bool)
+        for k, a in enumerate(self.f.ids):
+            bp = fr.bodies.get(self.mocap_cfg.bodies[a])
+            if bp is not None and bp.valid:
+                pos[k], quat[k], valid[k] = bp.position, bp.quaternion, True
+        self.rec.mocap(t, fr.t, pos, quat, valid)
+        ok = self.health.check(t, pos, quat, valid) if self.clock.ready else valid
+        for k in np.flatnonzero(ok):
+            self.pos[k], self.quat[k], self.seen[k] = pos[k], quat[k], t
+            span = t - self._vref_t[k]  # velocity over >= 50 ms, so frame-time jitter does not make spikes
+            if span >= 0.05:
+                if span < 0.5:
+                    self.vel[k] = (pos[k] - self._vref_p[k]) / span
+                self._vref_t[k], self._vref_p[k] = t, pos[k]
+        self.frames += 1
+        self._last_frame_wall = time.monotonic()
+        if self.phase == "formation":
+            self._formation_step(t, t0)
+            self.cpu.append(time.process_time() - c0)
+        elif self.phase == "goto_start":
+            self._goto_step(t)
+
+    def _periodic(self) -> None:
+        if self._due("heartbeat", self.clock.wall_interval(1.0) if self.clock.ready else 1.0):  # 1 Hz, run clock
+            for v in self.vehicles:
+                v.link.heartbeat()
+        if not self.clock.ready:
+            return
+        now = self.now()
+        if self.phase in ("formation", "goto_start", "dry_run"):
+            period = self.clock.wall_interval(1.0 / self.fc.setpoint_rate)
+            if self._last_frame_wall is None or time.monotonic() - self._last_frame_wall > period:
+                if self._due("keepalive", period):
+                    self._resend()
+        if self.relay.enabled and not self.dry_run and self._due("relay", self.clock.wall_interval(1.0 / self.relay.rate)):
+            self._relay_mocap()
+        if self.show_status and self._due("status", 0.5):
+            self._print_status(now)
+        if self.phase in ("takeoff", "hover", "fix_frames", "goto_start", "formation", "dry_run"):
+            self._check_failsafes(now)
+
+    # ================================================================== phases
+    def _connect(self) -> None:
+        self.phase = "connect"
+        if self._src is None:
+            from swarm.mocap.live import open_live_source
+
+            m = self.mocap_cfg
+            cfg = dict(m.options)
+            cfg.update(type=m.type, bodies=dict(m.bodies))
+            if m.up_axis:
+                cfg["up_axis"] = m.up_axis
+            cfg.setdefault("connect_timeout", 10.0)
+            cfg.setdefault("reconnect", True)
+            self._src = open_live_source(cfg)
+        expected = {}
+        for k, a in enumerate(self.f.ids):
+            vc = self.vehicles_cfg[a]
+            link = VehicleLink(a, vc.mavlink, vc.sysid, vc.compid, gcs_sysid=self.fc.gcs_sysid, baud=vc.baud,
+                               signing_key=self.signing_key, tlog=self.rec.tlog, on_message=self._on_message)
+            self.vehicles.append(Vehicle(k, a, link, vc.rigid_body, k in set(self.f.leaders),
+                                         expected_heading=math.radians(getattr(vc, "heading_offset_deg", 0.0))))
+            expected[a] = vc.mavlink
+        self._event("phase", "connect", endpoints=expected)
+        deadline = time.monotonic() + self.fc.connect_timeout
+        while time.monotonic() < deadline:
+            self._pump(0.1)
+            if all(v.link.state.heartbeat_t is not None for v in self.vehicles):
+                break
+        missing = [f"{v.agent} ({v.link.endpoint})" for v in self.vehicles if v.link.state.heartbeat_t is None]
+        if missing:
+            raise UserError(f"no heartbeat within {self.fc.connect_timeout:g} s from vehicle(s) {', '.join(missing)}; "
+                            "nothing was armed")
+        for v in self.vehicles:  # the streams the daemon uses
+            for msg_id, hz in ((mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 10.0), (mavlink.MAVLINK_MSG_ID_ATTITUDE, 20.0),
+                               (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0),
+                               (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0), (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0)):
+                v.link.set_interval(msg_id, hz)
+        deadline = time.monotonic() + 5.0
+        while not (self.clock.ready and (self.clock.kind == "wall"
+                                         or self.clock.samples[-1][1] - self.clock.samples[0][1] >= 0.6)):
+            if time.monotonic() > deadline:
+                raise UserError("no SYSTEM_TIME from the vehicles: flight.clock 'sim' needs the SITL's time "
+                                "(use clock: wall on hardware)")
+            self._pump(0.05)
+        self._event("phase", "connected", clock=self.clock.kind, rate=round(self.clock.rate, 3))
+
+    def _preflight(self) -> None:
+        self.phase = "preflight"
+        self._event("phase", "preflight")
+        # mocap: every rigid body fresh and sane
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            self._pump(0.05)
+            if np.all(self.now() - self.seen < self.lim.mocap_timeout) and self.frames > 10:
+                break
+        stale = [f"{v.agent} ({v.body})" for v in self.vehicles if not self.now() - self.seen[v.k] < self.lim.mocap_timeout]
+        if stale:
+            raise UserError(f"mocap does not see rigid body(ies) {', '.join(stale)} with a fresh, sane pose")
+        for v in self.vehicles:
+            s = v.link.state
+            if s.attitude is None or s.voltage is None:
+                self._wait(lambda v=v: v.link.state.attitude is not None and v.link.state.voltage is not None, 3.0,
+                           f"vehicle {v.agent} sends no ATTITUDE / SYS_STATUS")
+        problems = []
+        for v in self.vehicles:
+            s = v.link.state
+            if s.armed:
+                problems.append(f"vehicle {v.agent} is already armed")
+            if s.voltage < self.lim.low_battery_voltage:
+                problems.append(f"vehicle {v.agent}: battery {s.voltage:.2f} V below limits.low_battery_voltage "
+                                f"{self.lim.low_battery_voltage:g} V")
+            yaw_w = ned.yaw_world_of_quat(self.quat[v.k])
+            h = ned.heading_offset(s.attitude[2], yaw_w)
+            _, (roll_m, pitch_m, _) = ned.attitude_ned(self.quat[v.k], h)
+            dh = math.degrees(abs(float(ned.wrap(h - v.expected_heading))))
+            tilt = math.degrees(max(abs(roll_m - s.attitude[0]), abs(pitch_m - s.attitude[1])))
+            if dh > self.lim.heading_limit or tilt > 10.0:
+                problems.append(f"vehicle {v.agent}: its attitude disagrees with rigid body {v.body} by {dh:.0f} deg "
+                                f"heading / {tilt:.0f} deg tilt (swapped rigid bodies, or vehicles.{v.agent}."
+                                "heading_offset_deg wrong?)")
+            v.h = h
+            if s.local_pos is not None:
+                v.M = ned.world_to_ned(h)
+                v.origin = self.pos[v.k] - v.M.T @ np.asarray(s.local_pos)
+        if problems:
+            raise UserError("pre-flight: " + "; ".join(problems))
+        want = {"FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": self.lim.fs_gcs_timeout, "GUID_TIMEOUT": self.lim.guid_timeout,
+                "SYSID_MYGCS": float(self.fc.gcs_sysid)}
+        for v in self.vehicles:
+            for name, value in want.items():
+                if self.dry_run:
+                    v.link.param_request(name)
+                else:
+                    v.link.param_set(name, value)
+        self._wait(lambda: all(name in v.link.state.params for v in self.vehicles for name in want), 5.0,
+                   "vehicles did not answer the failsafe parameter " + ("reads" if self.dry_run else "settings"))
+        bad = [f"vehicle {v.agent}: {n} = {v.link.state.params[n]:g} (need {x:g})" for v in self.vehicles
+               for n, x in want.items() if abs(v.link.state.params[n] - x) > 1e-3]
+        if bad and not self.dry_run:
+            raise UserError("pre-flight: failsafe parameters not accepted: " + "; ".join(bad))
+        for b in bad:
+            self._event("warning", b)
+        warm = self._make_controller(np.tile([1.0, 0.0, 0.0, 0.0], (self.f.n, 1)))  # compile before flying
+        for _ in range(2):
+            try:
+                warm.step(self.pos, 0.01)
+            except GeometryFault:
+                break
+        self._event("phase", "preflight ok", heading_offsets_deg={v.agent: round(math.degrees(v.h), 2)
+                                                                  for v in self.vehicles})
+
+    def _wait(self, pred, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not pred():
+            if time.monotonic() > deadline:
+                raise UserError(what)
+            self._pump(0.02)
+
+    def _command_all(self, vehicles, send, cmd_id: int, what: str, tries: int = 3) -> None:
+        for v in vehicles:
+            for attempt in range(tries):
+                send(v)
+                deadline = time.monotonic() + 1.5
+                while cmd_id not in v.link.state.acks and time.monotonic() < deadline:
+                    self._pump(0.01)
+                ack = v.link.state.acks.get(cmd_id)
+                if ack is not None:
+                    break
+            if ack is None or ack[0] != 0:
+                res = "no answer" if ack is None else f"result {ack[0]}"
+                raise Abort(f"vehicle {v.agent} refused {what} ({res})")
+            self._event("command", f"{v.agent}: {what} accepted")
+
+    def _takeoff(self) -> None:
+        self.phase = "takeoff"
+        self._event("phase", "takeoff", mode=self.fc.takeoff)
+        vs = self.vehicles
+        self._command_all(vs, lambda v: v.link.set_mode("GUIDED"), mavlink.MAV_CMD_DO_SET_MODE, "GUIDED")
+        groups = [[v] for v in vs] if self.fc.takeoff == "staggered" else [vs]
+        for g, group in enumerate(groups):
+            self._command_all(group, lambda v: v.link.arm(), mavlink.MAV_CMD_COMPONENT_ARM_DISARM, "arm")
+            self._command_all(group, lambda v: v.link.takeoff(self.fc.takeoff_height), mavlink.MAV_CMD_NAV_TAKEOFF,
+                              f"takeoff to {self.fc.takeoff_height:g} m")
+            if g + 1 < len(groups):
+                self._sleep(self.fc.stagger)
+        t_end = self.now() + 15.0 + self.fc.takeoff_height / 0.3
+        while self.now() < t_end:
+            self._pump(0.05)
+            if np.all(self.pos[:, 2] > self.fc.takeoff_height - 0.1):
+                return
+        low = [v.agent for v in vs if not self.pos[v.k, 2] > self.fc.takeoff_height - 0.1]
+        raise Abort(f"vehicle(s) {', '.join(low)} did not reach the takeoff height")
+
+    def _sleep(self, run_seconds: float) -> None:
+        t_end = self.now() + run_seconds
+        while self.now() < t_end:
+            self._pump(0.02)
+
+    def _hover(self) -> None:
+        self.phase = "hover"
+        self._event("phase", "hover")
+        need = self.fc.hover_time
+        t_end = self.now() + need + 20.0
+        good_since = None
+        while self.now() < t_end:
+            self._pump(0.05)
+            ok = (np.all(np.abs(self.pos[:, 2] - self.fc.takeoff_height) < 0.15)
+                  and np.all(np.linalg.norm(self.vel, axis=1) < 0.25))
+            good_since = (good_since or self.now()) if ok else None
+            if good_since is not None and self.now() - good_since >= need:
+                return
+        raise Abort("the hover did not settle (mocap)")
+
+    def _fix_frames(self) -> None:
+        """Each vehicle's local NED frame, from its mocap heading and its own reported heading."""
+        self.phase = "fix_frames"
+        samples: dict[int, list[float]] = {v.k: [] for v in self.vehicles}
+        t_end = self.now() + 0.5
+        while self.now() < t_end:
+            self._pump(0.02)
+            for v in self.vehicles:
+                if v.link.state.attitude is not None:
+                    samples[v.k].append(ned.heading_offset(v.link.state.attitude[2],
+                                                           ned.yaw_world_of_quat(self.quat[v.k])))
+        frames = {}
+        for v in self.vehicles:
+            v.h = ned.circular_mean(samples[v.k]) if samples[v.k] else v.h
+            v.M = ned.world_to_ned(v.h)
+            v.yaw_hold = float(v.link.state.attitude[2])
+            q = ned.local_frame_quat(v.h)
+            frames[v.agent] = {"q_local_to_world": q.tolist(), "heading_offset_deg": math.degrees(v.h),
+                               "yaw_hold_ned_deg": math.degrees(v.yaw_hold), "samples": len(samples[v.k]),
+                               "leader": v.leader}
+        self.local_frames = np.array([frames[a]["q_local_to_world"] for a in self.f.ids])
+        self.rec.write_local_frames(frames)
+        self._event("frames", "local NED frames fixed", offsets_deg={a: round(frames[a]["heading_offset_deg"], 2)
+                                                                     for a in frames})
+
+    def start_positions(self) -> np.ndarray:
+        if self.fc.start_positions is not None:
+            p = np.array([self.fc.start_positions[a] for a in self.f.ids], float)
+        elif self.s.simulation is not None:
+            p = np.array(self.s.simulation.initial, float)
+        else:
+            p = self.pos.copy()
+        if self.f.dimension == 2:
+            p[:, 2] = self.fc.altitude or self.fc.takeoff_height
+        return p
+
+    def _goto_start(self) -> None:
+        self.phase = "goto_start"
+        self.targets = self.start_positions()
+        lo, hi = self.lim.geofence_min, self.lim.geofence_max
+        if np.any(self.targets < lo) or np.any(self.targets > hi):
+            raise Abort("a start position lies outside limits.geofence")
+        self._integ[:] = 0.0
+        self._event("phase", "goto_start", targets={a: self.targets[k].round(3).tolist() for k, a in enumerate(self.f.ids)})
+        t_end = self.now() + self.fc.start_timeout
+        good_since = None
+        while self.now() < t_end:
+            self._pump(0.02)
+            err = np.linalg.norm(self.pos - self.targets, axis=1)
+            ok = np.all(err < self.fc.start_tolerance) and np.all(np.linalg.norm(self.vel, axis=1) < 0.1)
+            good_since = (good_since or self.now()) if ok else None
+            if good_since is not None and self.now() - good_since >= 1.0:
+                return
+        raise Abort(f"not at the start positions after {self.fc.start_timeout:g} s")
+
+    def _track(self, k: int, target: np.ndarray, v_ff: np.ndarray, dt: float, gain: float) -> np.ndarray:
+        """PI tracking of a world target on mocap -> world velocity (a biased vehicle would drift on P alone)."""
+        e = target - self.pos[k]
+        self._integ[k] = np.clip(self._integ[k] + e * dt, -0.5, 0.5)
+        return v_ff + gain * e + 0.5 * gain * gain * self._integ[k]
+
+    def _goto_step(self, t: float) -> None:
+        dt = min(max(t - getattr(self, "_goto_t", t), 0.0), 0.1)
+        self._goto_t = t
+        for v in self.vehicles:
+            if v.braking:
+                continue
+            vw = self._track(v.k, self.targets[v.k], np.zeros(3), dt, self.fc.position_gain)
+            self._send_world_velocity(v, vw)
+
+    def _clip(self, v_world: np.ndarray) -> np.ndarray:
+        h = math.hypot(v_world[0], v_world[1])
+        out = v_world.copy()
+        if h > self.lim.max_horizontal_speed:
+            out[:2] *= self.lim.max_horizontal_speed / h
+        out[2] = max(-self.lim.max_vertical_speed, min(self.lim.max_vertical_speed, out[2]))
+        return out
+
+    def _send_world_velocity(self, v: Vehicle, v_world: np.ndarray) -> None:
+        v_ned = v.M @ self._clip(v_world)
+        v.last_sp = v_ned
+        if not self.dry_run:
+            v.link.velocity_ned(self._boot_ms(v), v_ned, v.yaw_hold)
+
+    def _boot_ms(self, v: Vehicle) -> int:
+        return int(v.link.state.time_boot_ms or 0)
+
+    def _resend(self) -> None:
+        """Keep-alive: the last setpoints again (or position holds for braking vehicles)."""
+        if self.dry_run:
+            return
+        for v in self.vehicles:
+            if v.braking and v.hold_ned is not None:
+                v.link.position_ned(self._boot_ms(v), v.hold_ned, v.yaw_hold)
+            else:
+                v.link.velocity_ned(self._boot_ms(v), v.last_sp, v.yaw_hold)
+
+    def _brake(self, v: Vehicle, why: str) -> None:
+        if v.braking:
+            return
+        v.braking = True
+        lp = v.link.state.local_pos
+        v.hold_ned = np.asarray(lp, float) if lp is not None else None
+        self._event("brake", f"{v.agent}: {why}", vehicle=v.agent)
+        if not self.dry_run:
+            if v.hold_ned is not None:
+                v.link.position_ned(self._boot_ms(v), v.hold_ned, v.yaw_hold)
+            else:
+                v.link.velocity_ned(self._boot_ms(v), np.zeros(3), v.yaw_hold)
+
+    def _release(self, v: Vehicle) -> None:
+        if v.braking:
+            v.braking = False
+            v.hold_ned = None
+            self._event("release", f"{v.agent}: mocap back", vehicle=v.agent)
+
+    # ------------------------------------------------------------------ the formation phase
+    def _make_controller(self, local_frames: np.ndarray) -> FormationController:
+        gains = self.s.control
+        caps = [self.lim.max_horizontal_speed] + ([self.lim.max_vertical_speed] if self.f.dimension == 3 else [])
+        vmax = min([c for c in [gains.v_max] + caps if c is not None])
+        return FormationController(self.f, replace(gains, v_max=vmax), local_frames)
+
+    def _formation(self) -> None:
+        self.controller = self._make_controller(self.local_frames)
+        self.rec.start_formation()
+        # leaders follow their plan from their start targets (exact leader-leader distances)
+        self._leader_p = (self.targets if hasattr(self, "targets") else self.pos).copy()
+        self._integ[:] = 0.0
+        self.phase = "formation"
+        self._event("phase", "formation", duration=self.fc.duration)
+        t_end = self.now() + self.fc.duration
+        while self.now() < t_end:
+            self._pump(0.02)
+
+    def _dry_run_formation(self) -> None:
+        """--dry-run: live mocap and links, nothing armed or sent; the law runs on the poses as they are."""
+        for v in self.vehicles:
+            v.M = ned.world_to_ned(v.h)
+            v.yaw_hold = float(v.link.state.attitude[2])
+        self.local_frames = np.array([ned.local_frame_quat(v.h) for v in self.vehicles])
+        self.rec.write_local_frames({v.agent: {"q_local_to_world": self.local_frames[v.k].tolist(),
+                                               "heading_offset_deg": math.degrees(v.h)} for v in self.vehicles})
+        self._formation()
+
+    def _formation_step(self, t_run: float, t_arrival: float) -> None:
+        if self._formation_t0 is None:
+            self._formation_t0 = t_run
+        t = t_run - self._formation_t0
+        dt = 0.0 if self._law_t_prev is None else t - self._law_t_prev
+        if self._law_t_prev is not None and dt <= 0:
+            return  # a frame out of order or duplicated: the law needs time to advance
+        self._law_t_prev = t
+        f = self.f
+        n_f = len(f.followers)
+        freeze = np.array([self.vehicles[i].braking for i in f.followers], dtype=bool)
+        try:
+            u = self.controller.step(self.pos, dt, freeze)
+        except GeometryFault as e:
+            raise Abort(f"geometry fault: {e}", brake=True) from None
+        if not np.all(np.isfinite(u)):
+            raise Abort("non-finite command from the law", brake=True)
+        self.rec.law_row(t, dt, self.pos, freeze, u)
+        alt = self.fc.altitude or self.fc.takeoff_height
+        v_plan = self.s.leader_velocity(t)
+        step = min(dt, 0.1)
+        self._leader_p += v_plan * dt  # the leaders' planned positions (eq. 29's common velocity)
+        for r, i in enumerate(f.followers):
+            v = self.vehicles[i]
+            if v.braking:
+                continue
+            cmd = u[r].copy()
+            if f.dimension == 2:  # separate vertical loop (the law is planar): NED z is down
+                cmd[2] = -self.fc.altitude_gain * (alt - self.pos[i, 2])
+            v_world = v.M.T @ cmd
+            self._send_world_velocity(v, v_world)
+        for i in f.leaders:
+            v = self.vehicles[i]
+            if v.braking:
+                continue
+            target = self._leader_p[i].copy()
+            if f.dimension == 2:
+                target[2] = alt
+            self._send_world_velocity(v, self._track(i, target, v_plan, step, self.fc.leader_gain))
+        latency = (time.perf_counter() - t_arrival) * 1e3
+        self.latencies.append(latency)
+        err = f_of_positions(self.pos, f.edges, f.rho) - f.f_star
+        self.err_t.append(t)
+        self.err_norm.append(float(np.linalg.norm(err)))
+        self.u_last = u
+        for v in self.vehicles:
+            v.max_speed = max(v.max_speed, float(np.linalg.norm(self.vel[v.k])))
+        sp = np.array([v.last_sp for v in self.vehicles])
+        self.rec.timeseries_row(t, self.pos, err, self.controller.w_hat, u, sp,
+                                np.array([v.braking for v in self.vehicles]), latency)
+
+    # ------------------------------------------------------------------ failsafes
+    def _check_failsafes(self, now: float) -> None:
+        if self.landing:
+            return
+        wall = time.monotonic()
+        for v in self.vehicles:
+            hb = v.link.state.heartbeat_t
+            if hb is None or self.clock.rate * (wall - hb) > self.lim.link_timeout:
+                raise Abort(f"link to vehicle {v.agent} lost (no heartbeat for {self.lim.link_timeout:g} s): "
+                            "landing the others; it lands by its GCS failsafe", exclude=(v.k,))
+            volt = v.link.state.voltage
+            if volt is not None and volt < self.lim.low_battery_voltage and not self.dry_run:
+                raise Abort(f"vehicle {v.agent}: battery {volt:.2f} V below {self.lim.low_battery_voltage:g} V")
+        age = now - self.seen
+        lost = age > self.lim.mocap_timeout
+        if np.any(age > self.lim.mocap_land_timeout):
+            names = [self.f.ids[k] for k in np.flatnonzero(age > self.lim.mocap_land_timeout)]
+            raise Abort(f"mocap lost rigid body(ies) of {', '.join(names)} for {self.lim.mocap_land_timeout:g} s")
+        brake = lost.copy()
+        if self.phase == "formation":  # the followers that see a lost body brake too, and freeze
+            obs, nbr, _ = self.f.directed_follower_edges()
+            for i, j in zip(obs, nbr):
+                if lost[j]:
+                    brake[i] = True
+        for v in self.vehicles:
+            if brake[v.k]:
+                self._brake(v, "mocap lost" if lost[v.k] else "a neighbour's mocap is lost")
+            elif v.braking and not brake[v.k]:
+                self._release(v)
+        if self.dry_run or self.phase not in ("goto_start", "formation", "hover", "fix_frames"):
+            return
+        P = self.pos
+        lo, hi = self.lim.geofence_min, self.lim.geofence_max
+        out = np.flatnonzero(np.any((P < lo) | (P > hi), axis=1) & ~lost)
+        if out.size:
+            raise Abort(f"geofence breach by vehicle(s) {', '.join(self.f.ids[k] for k in out)}", brake=True)
+        d = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=2) + np.eye(len(P)) * 1e9
+        if np.nanmin(d) < self.lim.min_separation:
+            i, j = np.unravel_index(np.nanargmin(d), d.shape)
+            raise Abort(f"vehicles {self.f.ids[i]} and {self.f.ids[j]} {d[i, j]:.3f} m apart "
+                        f"(limits.min_separation {self.lim.min_separation:g} m)", brake=True)
+        if self.phase == "formation":
+            for v in self.vehicles:
+                att = v.link.state.attitude
+                if att is None or lost[v.k]:
+                    continue
+                dh = math.degrees(abs(float(ned.wrap(ned.heading_offset(att[2], ned.yaw_world_of_quat(self.quat[v.k]))
+                                                     - v.h))))
+                if dh > self.lim.heading_limit:
+                    raise Abort(f"vehicle {v.agent}: heading disagrees with its rigid body by {dh:.0f} deg")
+                if dh > self.lim.heading_warn and now - v.heading_warned > 5.0:
+                    v.heading_warned = now
+                    self._event("warning", f"vehicle {v.agent}: heading disagrees with its rigid body by {dh:.1f} deg")
+
+    # ------------------------------------------------------------------ landing and stopping
+    def _land_all(self, reason: str, exclude: tuple[int, ...] = (), brake: bool = False) -> None:
+        if self.dry_run or not self.vehicles:
+            return
+        self.landing = True
+        prev_phase, self.phase = self.phase, "land"
+        self._event("phase", f"land all ({reason})", exclude=[self.f.ids[k] for k in exclude])
+        todo = [v for v in self.vehicles if v.k not in exclude and v.link.state.armed]
+        if not todo:
+            return
+        try:
+            if brake:
+                for v in todo:
+                    v.braking = False
+                    self._brake(v, "before landing")
+                self._sleep(1.0)
+            for v in todo:
+                v.link.set_mode("LAND")
+            t_end = self.now() + self.fc.land_timeout
+            last_send = time.monotonic()
+            while self.now() < t_end:
+                self._pump(0.05)
+                if time.monotonic() - last_send > 0.5:  # repeat until the vehicle reports LAND
+                    for v in todo:
+                        if v.link.state.armed and v.link.state.mode != 9:
+                            v.link.set_mode("LAND")
+                    last_send = time.monotonic()
+                if not any(v.link.state.armed for v in todo):
+                    self._event("phase", "landed and disarmed")
+                    return
+            for v in todo:
+                if v.link.state.armed and self.pos[v.k, 2] < 0.08:
+                    v.link.disarm(force=True)
+                    self._event("command", f"{v.agent}: on the floor but armed after the land timeout: force disarm")
+            self._pump(0.5)
+            still = [v.agent for v in todo if v.link.state.armed]
+            if still:
+                self._event("error", f"vehicle(s) {', '.join(still)} still armed after landing (LAND commanded)")
+        except KeyboardInterrupt:
+            raise
+        finally:
+            self.phase = "landed" if prev_phase != "land" else self.phase
+
+    def _estop_all(self, reason: str) -> None:
+        self._event("estop", f"emergency motor stop of all vehicles ({reason})")
+        for _ in range(3):
+            for v in self.vehicles:
+                v.link.disarm(force=True)
+            time.sleep(0.02)
+
+    # ------------------------------------------------------------------ status and report
+    def _print_status(self, now: float) -> None:
+        wall = time.monotonic()
+        f = self.f
+        norm = self.err_norm[-1] if self.err_norm else float("nan")
+        lines = [f"t={now:7.2f} phase={self.phase:<10} |e|={norm:.4f} frames={self.frames}"]
+        ur = {i: r for r, i in enumerate(f.followers)}
+        for v in self.vehicles:
+            s = v.link.state
+            link_age = (wall - s.heartbeat_t) if s.heartbeat_t else float("nan")
+            u = np.linalg.norm(self.u_last[ur[v.k]]) if v.k in ur else np.linalg.norm(v.last_sp)
+            lines.append(f"  {v.agent:>4} {MODE_NAMES.get(s.mode, s.mode)!s:<9} {'ARMED' if s.armed else 'disarmed':<8}"
+                         f" link {link_age:5.2f}s mocap {now - self.seen[v.k]:5.2f}s |u| {u:5.3f}"
+                         f"{' BRAKE' if v.braking else ''}")
+        if sys.stdout.isatty():
+            print("\x1b[2J\x1b[H" + "\n".join(lines), flush=True)
+        elif self._due("status_line", 5.0):
+            print(lines[0], flush=True)
+
+    def _finish(self, status: str) -> None:
+        lat = np.array(self.latencies) if self.latencies else np.array([np.nan])
+        t = np.array(self.err_t)
+        norm = np.array(self.err_norm)
+        tail = norm[t >= t[-1] * 0.9] if t.size else norm
+        self.summary = {
+            "name": self.s.name,
+            "status": status,
+            "dry_run": self.dry_run,
+            "clock": self.clock.kind,
+            "clock_rate": self.clock.rate,
+            "frames": self.frames,
+            "formation_frames": int(t.size),
+            "formation_duration_s": float(t[-1]) if t.size else 0.0,
+            "error_norm_initial": float(norm[0]) if norm.size else None,
+            "error_norm_final": float(norm[-1]) if norm.size else None,
+            "error_norm_settled_mean": float(tail.mean()) if tail.size else None,
+            "settling_time_s": settling_time(t, norm) if t.size > 1 else None,
+            "max_speed": {v.agent: v.max_speed for v in self.vehicles},
+            "latency_ms": {"p50": float(np.nanpercentile(lat, 50)), "p99": float(np.nanpercentile(lat, 99))},
+            "cpu_ms_per_frame": float(np.mean(self.cpu) * 1e3) if self.cpu else None,
+            "failsafes": self.failsafes,
+            "w_hat_final": ({self.f.ids[i]: self.controller.w_hat[r].tolist() for r, i in enumerate(self.f.followers)}
+                            if self.controller is not None else None),
+            "vehicles_armed_at_end": [v.agent for v in self.vehicles if v.link.state.armed],
+        }
+        try:
+            self.rec.write_summary(self.summary)
+        finally:
+            self.rec.close()
+            for v in self.vehicles:
+                v.link.close()
+            if self._src is not None:
+                try:
+                    self._src.close()
+                except Exception:  # noqa: BLE001
+                    pass

@@ -1,0 +1,164 @@
+"""Deployment sections the daemon reads: `flight`, `limits`, `relay_mocap` (docs/config.md).
+
+Together with `vehicles`, `mocap`, `signing` (swarm/deployment.py, swarm/config.py) and the
+scenario's `formation`, `control`, `leaders_motion`, they make a deployment file for `swarm run`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from swarm.config import Ctx, agent_id, as_float, as_vector, check_keys, positive, register_section
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """`flight:`: how a run goes, from takeoff to landing (times in the run's clock, s)."""
+
+    takeoff_height: float = 1.0  # m above the floor, NAV_TAKEOFF altitude
+    altitude: float | None = None  # m: 2D formations fly at this height (default: takeoff_height)
+    hover_time: float = 2.0  # s of verified hover before moving to the start positions
+    takeoff: str = "simultaneous"  # or "staggered"
+    stagger: float = 1.0  # s between staggered takeoffs
+    start_positions: dict[str, np.ndarray] | None = None  # world m; default: simulation.initial
+    start_tolerance: float = 0.05  # m: every vehicle within this of its start before the formation phase
+    start_timeout: float = 30.0  # s to reach the start positions
+    duration: float = 60.0  # s of formation phase
+    clock: str = "wall"  # "wall" (hardware) or "sim" (the SITL's simulated time, from SYSTEM_TIME)
+    gcs_sysid: int = 255  # the ground station's own sysid (the vehicles' SYSID_MYGCS)
+    leader_gain: float = 1.0  # 1/s: leaders' closed-loop P gain on their planned trajectory
+    altitude_gain: float = 1.0  # 1/s: 2D formations' vertical P loop
+    position_gain: float = 1.0  # 1/s: P gain when flying to the start positions
+    setpoint_rate: float = 10.0  # Hz: minimum setpoint rate when frames are late
+    land_timeout: float = 20.0  # s to wait for touchdown and disarm
+    connect_timeout: float = 10.0  # s to wait for every vehicle's heartbeat
+
+
+@dataclass(frozen=True)
+class Limits:
+    """`limits:`: what the daemon enforces."""
+
+    max_horizontal_speed: float = 1.0  # m/s, every setpoint is clipped to it
+    max_vertical_speed: float = 0.5  # m/s
+    geofence_min: np.ndarray = field(default_factory=lambda: np.array([-5.0, -5.0, 0.0]))
+    geofence_max: np.ndarray = field(default_factory=lambda: np.array([5.0, 5.0, 3.0]))
+    min_separation: float = 0.15  # m between any two vehicles (centres)
+    mocap_timeout: float = 0.3  # s: a body unseen this long -> it and its observers brake and hold
+    mocap_land_timeout: float = 2.0  # s: unseen this long -> land all
+    link_timeout: float = 2.0  # s without a vehicle's heartbeat -> land all others
+    low_battery_voltage: float = 3.3  # V: any vehicle below -> land all
+    heading_warn: float = 10.0  # deg of disagreement between a vehicle's and its rigid body's heading
+    heading_limit: float = 25.0  # deg: beyond -> land all
+    guid_timeout: float = 1.0  # s: the vehicles' GUID_TIMEOUT, set before arming
+    fs_gcs_timeout: float = 3.0  # s: the vehicles' FS_GCS_TIMEOUT, set before arming (FS_GCS_ENABLE = 5)
+
+
+@dataclass(frozen=True)
+class RelayMocap:
+    """`relay_mocap:`: send each vehicle its own pose as an external position estimate."""
+
+    enabled: bool = False
+    message: str = "VISION_POSITION_ESTIMATE"  # or ATT_POS_MOCAP
+    rate: float = 40.0  # Hz
+
+
+FLIGHT_KEYS = set(FlightConfig.__dataclass_fields__)
+LIMIT_KEYS = {"max_horizontal_speed", "max_vertical_speed", "geofence", "min_separation", "mocap_timeout",
+              "mocap_land_timeout", "link_timeout", "low_battery_voltage", "heading_warn", "heading_limit",
+              "guid_timeout", "fs_gcs_timeout"}
+
+
+def _ids(top: dict[str, Any]) -> list[str]:
+    f = top.get("formation")
+    return [str(a).strip() for a in f.get("agents", [])] if isinstance(f, dict) else []
+
+
+def parse_flight(obj: Any, ctx: Ctx, top: dict[str, Any]) -> FlightConfig:
+    d = check_keys(ctx, "flight", obj if obj is not None else {}, set(), FLIGHT_KEYS)
+    kw: dict[str, Any] = {}
+    for k in ("takeoff_height", "hover_time", "stagger", "start_tolerance", "start_timeout", "duration",
+              "leader_gain", "altitude_gain", "position_gain", "setpoint_rate", "land_timeout", "connect_timeout"):
+        if k in d:
+            kw[k] = positive(ctx, f"flight.{k}", d[k]) if k != "hover_time" else as_float(ctx, f"flight.{k}", d[k])
+    if kw.get("hover_time", 0) < 0:
+        raise ctx.fail("flight.hover_time", "must be >= 0")
+    if "setpoint_rate" in kw and kw["setpoint_rate"] < 10:
+        raise ctx.fail("flight.setpoint_rate", f"must be >= 10 Hz (the vehicles' timeout needs it), got {kw['setpoint_rate']:g}")
+    if "altitude" in d and d["altitude"] is not None:
+        kw["altitude"] = positive(ctx, "flight.altitude", d["altitude"])
+    if "takeoff" in d:
+        if d["takeoff"] not in ("simultaneous", "staggered"):
+            raise ctx.fail("flight.takeoff", f"simultaneous or staggered, got {d['takeoff']!r}")
+        kw["takeoff"] = d["takeoff"]
+    if "clock" in d:
+        if d["clock"] not in ("wall", "sim"):
+            raise ctx.fail("flight.clock", f"wall (hardware) or sim (the SITL's time), got {d['clock']!r}")
+        kw["clock"] = d["clock"]
+    if "gcs_sysid" in d:
+        g = d["gcs_sysid"]
+        if isinstance(g, bool) or not isinstance(g, int) or not 1 <= g <= 255:
+            raise ctx.fail("flight.gcs_sysid", f"an integer in 1..255, got {g!r}")
+        kw["gcs_sysid"] = g
+    if d.get("start_positions") is not None:
+        sp = d["start_positions"]
+        ids = _ids(top)
+        if not isinstance(sp, dict):
+            raise ctx.fail("flight.start_positions", "expected a mapping {agent id: [x, y, z]}")
+        out = {}
+        for k, v in sp.items():
+            a = agent_id(ctx, f"flight.start_positions.{k}", k)
+            if ids and a not in ids:
+                raise ctx.fail(f"flight.start_positions.{k}", f"unknown agent {a}")
+            out[a] = as_vector(ctx, f"flight.start_positions.{a}", v)
+        missing = [a for a in ids if a not in out]
+        if missing:
+            raise ctx.fail("flight.start_positions", f"no start position for agent(s) {', '.join(missing)}")
+        kw["start_positions"] = out
+    return FlightConfig(**kw)
+
+
+def parse_limits(obj: Any, ctx: Ctx, top: dict[str, Any]) -> Limits:
+    d = check_keys(ctx, "limits", obj if obj is not None else {}, set(), LIMIT_KEYS)
+    kw: dict[str, Any] = {}
+    for k in LIMIT_KEYS - {"geofence"}:
+        if k in d:
+            kw[k] = positive(ctx, f"limits.{k}", d[k])
+    if "geofence" in d:
+        g = check_keys(ctx, "limits.geofence", d["geofence"], {"min", "max"})
+        lo, hi = as_vector(ctx, "limits.geofence.min", g["min"]), as_vector(ctx, "limits.geofence.max", g["max"])
+        if np.any(hi <= lo):
+            raise ctx.fail("limits.geofence", "max must exceed min on every axis")
+        kw["geofence_min"], kw["geofence_max"] = lo, hi
+    lim = Limits(**kw)
+    if lim.mocap_land_timeout <= lim.mocap_timeout:
+        raise ctx.fail("limits.mocap_land_timeout", "must be longer than limits.mocap_timeout")
+    if lim.heading_limit <= lim.heading_warn:
+        raise ctx.fail("limits.heading_limit", "must be larger than limits.heading_warn")
+    if not 0.1 <= lim.guid_timeout <= 5.0:
+        raise ctx.fail("limits.guid_timeout", "ArduCopter's GUID_TIMEOUT range is 0.1..5 s")
+    if not 2.0 <= lim.fs_gcs_timeout <= 120.0:
+        raise ctx.fail("limits.fs_gcs_timeout", "ArduCopter's FS_GCS_TIMEOUT range is 2..120 s")
+    return lim
+
+
+def parse_relay(obj: Any, ctx: Ctx, top: dict[str, Any]) -> RelayMocap:
+    if isinstance(obj, bool):
+        return RelayMocap(enabled=obj)
+    d = check_keys(ctx, "relay_mocap", obj, set(), {"enabled", "message", "rate"})
+    msg = d.get("message", "VISION_POSITION_ESTIMATE")
+    if msg not in ("VISION_POSITION_ESTIMATE", "ATT_POS_MOCAP"):
+        raise ctx.fail("relay_mocap.message", f"VISION_POSITION_ESTIMATE or ATT_POS_MOCAP, got {msg!r}")
+    rate = positive(ctx, "relay_mocap.rate", d.get("rate", 40.0))
+    if not 1 <= rate <= 120:
+        raise ctx.fail("relay_mocap.rate", f"1..120 Hz (30-50 is usual), got {rate:g}")
+    en = d.get("enabled", True)
+    if not isinstance(en, bool):
+        raise ctx.fail("relay_mocap.enabled", f"true or false, got {en!r}")
+    return RelayMocap(en, msg, rate)
+
+
+register_section("flight", parse_flight)
+register_section("limits", parse_limits)
+register_section("relay_mocap", parse_relay)

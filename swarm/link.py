@@ -1,0 +1,255 @@
+"""MAVLink links to the vehicles: one pymavlink connection per vehicle, what it last reported, and
+the commands the daemon sends (MAVLink 2, ArduCopter conventions).
+
+I/O only: no flight logic here.  Every message in and out goes to an optional tlog writer (8-byte
+big-endian microsecond timestamp + the raw packet, the format pymavlink's mavlogdump.py reads).
+Malformed input is counted and dropped; a link never raises on what the network sends.
+"""
+from __future__ import annotations
+
+import math
+import os
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+mavlink = mavutil.mavlink
+
+COPTER_MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9,
+                "BRAKE": 17}
+MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
+FORCE_CODE = 21196
+#: type_mask for velocity + yaw (position, acceleration and yaw rate ignored)
+MASK_VELOCITY_YAW = 0b0000_1001_1100_0111
+#: type_mask for position + yaw
+MASK_POSITION_YAW = 0b0000_1001_1111_1000
+
+
+class TlogWriter:
+    """Every MAVLink packet in and out, as a .tlog (flushed as written; thread-safe)."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._f = open(self.path, "ab", buffering=0)
+        self._lock = threading.Lock()
+        self.count = 0
+
+    def write(self, buf: bytes, wall: float | None = None) -> None:
+        usec = int((time.time() if wall is None else wall) * 1e6) & ~3
+        with self._lock:
+            if self._f is not None:
+                self._f.write(struct.pack(">Q", usec) + bytes(buf))
+                self.count += 1
+
+    def close(self) -> None:
+        with self._lock:
+            if self._f is not None:
+                self._f.close()
+                self._f = None
+
+
+@dataclass
+class VehicleState:
+    """What a vehicle last told us (wall arrival times from time.monotonic)."""
+
+    heartbeat_t: float | None = None
+    mode: int | None = None
+    armed: bool = False
+    system_status: int | None = None
+    attitude: tuple[float, float, float] | None = None  # roll, pitch, yaw (rad, NED/FRD)
+    attitude_t: float | None = None
+    local_pos: tuple[float, float, float] | None = None  # LOCAL_POSITION_NED (m)
+    local_vel: tuple[float, float, float] | None = None
+    local_t: float | None = None
+    voltage: float | None = None  # V
+    remaining: int | None = None  # %
+    landed_state: int | None = None
+    time_boot_ms: int | None = None
+    system_time: tuple[float, float] | None = None  # (unix seconds reported, wall arrival)
+    params: dict[str, float] = field(default_factory=dict)
+    acks: dict[int, tuple[int, float]] = field(default_factory=dict)  # command -> (result, arrival)
+    statustexts: list[str] = field(default_factory=list)
+
+
+class VehicleLink:
+    """One vehicle's MAVLink connection (``endpoint`` in pymavlink syntax)."""
+
+    def __init__(self, name: str, endpoint: str, sysid: int, compid: int = 1, *, gcs_sysid: int = 255,
+                 gcs_compid: int = 190, baud: int | None = None, signing_key: bytes | None = None,
+                 tlog: TlogWriter | None = None, on_message: Callable[["VehicleLink", object], None] | None = None):
+        self.name = name
+        self.endpoint = endpoint
+        self.sysid = sysid
+        self.compid = compid
+        self.tlog = tlog
+        self.on_message = on_message
+        self.state = VehicleState()
+        self.stats = dict(rx=0, tx=0, bad=0, other_sysid=0)
+        kw = dict(source_system=gcs_sysid, source_component=gcs_compid, dialect="ardupilotmega", autoreconnect=True)
+        if baud is not None:
+            kw["baud"] = baud
+        try:
+            self.conn = mavutil.mavlink_connection(endpoint, **kw)
+        except Exception as exc:  # noqa: BLE001 - a bad device or address is a user error
+            from swarm.errors import UserError
+
+            raise UserError(f"vehicle {name}: cannot open MAVLink endpoint {endpoint}: {exc}") from None
+        self.conn.mav.robust_parsing = True
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        self.conn.mav.set_send_callback(self._sent)
+
+    # -- I/O ------------------------------------------------------------------------------
+    def fileno(self) -> int | None:
+        port = getattr(self.conn, "port", None)
+        try:
+            return port.fileno() if port is not None else self.conn.fd
+        except (AttributeError, OSError, ValueError):
+            return None
+
+    def _sent(self, msg, *args) -> None:
+        self.stats["tx"] += 1
+        if self.tlog is not None:
+            buf = msg.get_msgbuf()
+            if buf:
+                self.tlog.write(buf)
+
+    def poll(self, now: float | None = None, limit: int = 500) -> int:
+        """Read what has arrived (non-blocking); returns the number of messages handled."""
+        count = 0
+        now = time.monotonic() if now is None else now
+        for _ in range(limit):
+            try:
+                msg = self.conn.recv_msg()
+            except Exception:  # noqa: BLE001 - malformed bytes never stop the ground station
+                self.stats["bad"] += 1
+                continue
+            if msg is None:
+                break
+            count += 1
+            self._handle(msg, now)
+        return count
+
+    def _handle(self, msg, now: float) -> None:
+        if msg.get_msgId() < 0:
+            self.stats["bad"] += 1
+            return
+        if self.tlog is not None:
+            self.tlog.write(msg.get_msgbuf())
+        if msg.get_srcSystem() != self.sysid:
+            self.stats["other_sysid"] += 1
+            return
+        self.stats["rx"] += 1
+        s = self.state
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            if msg.get_srcComponent() != self.compid:
+                return
+            s.heartbeat_t = now
+            s.mode = int(msg.custom_mode)
+            s.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            s.system_status = int(msg.system_status)
+        elif kind == "ATTITUDE":
+            s.attitude = (msg.roll, msg.pitch, msg.yaw)
+            s.attitude_t = now
+            s.time_boot_ms = msg.time_boot_ms
+        elif kind == "LOCAL_POSITION_NED":
+            s.local_pos = (msg.x, msg.y, msg.z)
+            s.local_vel = (msg.vx, msg.vy, msg.vz)
+            s.local_t = now
+        elif kind == "SYS_STATUS":
+            if msg.voltage_battery not in (0, 65535):
+                s.voltage = msg.voltage_battery / 1000.0
+            s.remaining = msg.battery_remaining
+        elif kind == "BATTERY_STATUS":
+            if msg.voltages[0] not in (0, 65535):
+                s.voltage = msg.voltages[0] / 1000.0
+        elif kind == "EXTENDED_SYS_STATE":
+            s.landed_state = int(msg.landed_state)
+        elif kind == "SYSTEM_TIME":
+            s.system_time = (msg.time_unix_usec * 1e-6, now)
+            s.time_boot_ms = msg.time_boot_ms
+        elif kind == "COMMAND_ACK":
+            s.acks[int(msg.command)] = (int(msg.result), now)
+        elif kind == "PARAM_VALUE":
+            pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
+            s.params[pid.split("\x00", 1)[0]] = float(msg.param_value)
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
+            s.statustexts.append(text.split("\x00", 1)[0])
+        if self.on_message is not None:
+            self.on_message(self, msg)
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+    # -- sending --------------------------------------------------------------------------
+    def _guard(self, fn, *args) -> bool:
+        try:
+            fn(*args)
+            return True
+        except OSError:
+            return False  # network down / unreachable: the failsafes handle a dead link
+
+    def heartbeat(self) -> bool:
+        return self._guard(self.conn.mav.heartbeat_send, mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                           mavlink.MAV_STATE_ACTIVE)
+
+    def command(self, command: int, *params: float) -> bool:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.state.acks.pop(int(command), None)
+        return self._guard(self.conn.mav.command_long_send, self.sysid, self.compid, command, 0, *p[:7])
+
+    def set_mode(self, mode: str | int) -> bool:
+        number = COPTER_MODES[mode] if isinstance(mode, str) else int(mode)
+        return self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
+
+    def arm(self) -> bool:
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    def disarm(self, force: bool = False) -> bool:
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_CODE if force else 0)
+
+    def takeoff(self, altitude: float) -> bool:
+        return self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude)
+
+    def set_interval(self, message_id: int, rate_hz: float) -> bool:
+        return self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, 1e6 / rate_hz if rate_hz > 0 else -1)
+
+    def param_set(self, name: str, value: float) -> bool:
+        self.state.params.pop(name, None)
+        return self._guard(self.conn.mav.param_set_send, self.sysid, self.compid, name.encode(), float(value),
+                           mavlink.MAV_PARAM_TYPE_REAL32)
+
+    def param_request(self, name: str) -> bool:
+        self.state.params.pop(name, None)
+        return self._guard(self.conn.mav.param_request_read_send, self.sysid, self.compid, name.encode(), -1)
+
+    def velocity_ned(self, t_boot_ms: int, v_ned, yaw_ned: float) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED, frame 1 (LOCAL_NED): velocity (m/s) with a fixed yaw (rad)."""
+        return self._guard(self.conn.mav.set_position_target_local_ned_send, t_boot_ms & 0xFFFFFFFF, self.sysid,
+                           self.compid, mavlink.MAV_FRAME_LOCAL_NED, MASK_VELOCITY_YAW, 0.0, 0.0, 0.0,
+                           float(v_ned[0]), float(v_ned[1]), float(v_ned[2]), 0.0, 0.0, 0.0, float(yaw_ned), 0.0)
+
+    def position_ned(self, t_boot_ms: int, p_ned, yaw_ned: float) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED, frame 1: hold a position of the vehicle's own frame."""
+        return self._guard(self.conn.mav.set_position_target_local_ned_send, t_boot_ms & 0xFFFFFFFF, self.sysid,
+                           self.compid, mavlink.MAV_FRAME_LOCAL_NED, MASK_POSITION_YAW, float(p_ned[0]),
+                           float(p_ned[1]), float(p_ned[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(yaw_ned), 0.0)
+
+    def vision_position(self, usec: int, p_ned, rpy) -> bool:
+        return self._guard(self.conn.mav.vision_position_estimate_send, usec, float(p_ned[0]), float(p_ned[1]),
+                           float(p_ned[2]), float(rpy[0]), float(rpy[1]), float(rpy[2]))
+
+    def att_pos_mocap(self, usec: int, q_ned, p_ned) -> bool:
+        return self._guard(self.conn.mav.att_pos_mocap_send, usec, [float(x) for x in q_ned], float(p_ned[0]),
+                           float(p_ned[1]), float(p_ned[2]))

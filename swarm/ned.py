@@ -1,0 +1,64 @@
+"""The MAVLink boundary of the ground station: world Z-up <-> each vehicle's own LOCAL_NED frame.
+
+World: Z-up, metres (x, y horizontal).  A vehicle's LOCAL_NED frame is fixed (its EKF frame, the
+paper's Q_i for a follower) and differs from the world by a rotation about the vertical, the
+*heading offset* ``h``, composed with the Z-up -> NED axis swap F: ``v_ned = M v_world`` with
+``M = F Rz(-h)``; the follower's local frame for the law is ``Q = M^T`` (local -> world).  Yaw:
+``yaw_ned = h + pi/2 - yaw_world``, so ``h`` is measured from a vehicle's reported NED yaw and its
+rigid body's world yaw.  Conversions to NED happen here and nowhere else in `swarm/`.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from swarm.rotations import matrix_to_quat, quat_to_matrix
+
+F_ZUP_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+FLU_FRD = np.diag([1.0, -1.0, -1.0])
+
+
+def wrap(a):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(a, dtype=float) + np.pi) % (2 * np.pi) - np.pi
+
+
+def rz(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def world_to_ned(h: float) -> np.ndarray:
+    """M (3, 3): v_ned = M v_world for heading offset h (rad)."""
+    return F_ZUP_NED @ rz(-h)
+
+
+def local_frame_quat(h: float) -> np.ndarray:
+    """Q_i as a quaternion [w, x, y, z] (local NED -> world) for heading offset h."""
+    return matrix_to_quat(world_to_ned(h).T)
+
+
+def heading_offset(yaw_ned: float, yaw_world: float) -> float:
+    """h from a vehicle's own NED yaw and its body's world yaw (both rad)."""
+    return float(wrap(yaw_ned + yaw_world - math.pi / 2))
+
+
+def yaw_world_of_quat(q: np.ndarray) -> float:
+    """World yaw (rad, counter-clockwise from +x) of a body quaternion [w, x, y, z] (FLU body)."""
+    w, x, y, z = (float(c) for c in q)
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def circular_mean(angles) -> float:
+    a = np.asarray(angles, dtype=float)
+    return float(math.atan2(np.sin(a).mean(), np.cos(a).mean()))
+
+
+def attitude_ned(q_world_flu: np.ndarray, h: float) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """A body pose's attitude in a vehicle's NED frame: quaternion FRD -> NED and (roll, pitch, yaw)."""
+    r = world_to_ned(h) @ quat_to_matrix(np.asarray(q_world_flu, float)) @ FLU_FRD
+    roll = math.atan2(r[2, 1], r[2, 2])
+    pitch = -math.asin(max(-1.0, min(1.0, r[2, 0])))
+    yaw = math.atan2(r[1, 0], r[0, 0])
+    return matrix_to_quat(r), (roll, pitch, yaw)
