@@ -39,7 +39,7 @@ class SitlSwarm:
         if n < 1:
             raise ValueError("a SITL needs at least one vehicle")
         gains = PidGains.load(spec.gains, velocity_integral_xy=spec.velocity_integral,
-                              velocity_integral_z=spec.velocity_integral)
+                              velocity_integral_z=spec.velocity_integral_z)
         starts = np.array([v.start for v in spec.vehicles], float)
         bias = np.array([v.velocity_bias for v in spec.vehicles], float)
         self.bank = VehicleBank(

@@ -63,7 +63,11 @@ class SitlSpec:
     vehicles: tuple[VehicleSpec, ...]
     airframe: str = "crazyflie21"
     gains: str = "crazyflie21_pid"
+    # the velocity loop's integral terms (firmware: on).  velocity_integral is the horizontal (x, y) one;
+    # the z one carries the hover thrust (thrustBase 36000 < hover PWM), so with it off a vehicle in
+    # velocity mode cannot hover (it sinks at ~0.2 m/s): it is a separate switch.
     velocity_integral: bool = True
+    velocity_integral_z: bool = True
     physics_rate_hz: float = 1000.0
     wind: WindConfig = field(default_factory=WindConfig)
     pos_noise: float = 0.0
