@@ -98,13 +98,13 @@ def test_a_velocity_bias_is_the_papers_disturbance_and_the_estimate_finds_it(pap
     err = np.linalg.norm(q.w_hat[-1] - limit, axis=1)
     # Within 15 % of the limit for each follower (the wrong sign would be 200 % away). Not closer at 40 s
     # because of the FTISS tail, not the vehicle: the kinematic model is 10 % away too (measured 11-12 %
-    # quadrotor, 10-11 % kinematic), and the two estimates agree to 2 cm/s (measured 0.4-0.6 cm/s).
+    # quadrotor, 10-11 % kinematic), and the two estimates agree to 2 cm/s (measured 0.7-0.8 cm/s).
     assert np.all(err < 0.15 * np.linalg.norm(limit, axis=1))
     assert np.linalg.norm(q.w_hat[-1] - k.w_hat[-1], axis=1).max() < 0.02
     # at the end the command cancels the disturbance: world command Q u ~ -w, followers nearly at rest
     r = quat_to_matrix(q.local_frames[s.formation.followers])
     v_cmd = np.einsum("kij,kj->ki", r, q.u[-1])
-    assert np.linalg.norm(v_cmd + w, axis=1).max() < 0.06
+    assert np.linalg.norm(v_cmd + w, axis=1).max() < 0.06  # measured 3.5 cm/s
     assert norm(q)[q.t >= 35].max() < 0.06
 
 
