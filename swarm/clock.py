@@ -36,6 +36,8 @@ class WallClock:
     def ready(self) -> bool:
         return True
 
+    settled = ready
+
     @property
     def rate(self) -> float:
         return 1.0
@@ -82,6 +84,11 @@ class SimClock:
     @property
     def ready(self) -> bool:
         return len(self.samples) >= 2
+
+    @property
+    def settled(self) -> bool:
+        """The rate K has been measured (the samples span min_span_s of wall time)."""
+        return len(self.samples) >= 2 and self.samples[-1][1] - self.samples[0][1] >= self.min_span_s
 
     @property
     def rate(self) -> float:

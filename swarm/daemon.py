@@ -262,7 +262,8 @@ class FlightDaemon:
             self._goto_step(t)
 
     def _periodic(self) -> None:
-        if self._due("heartbeat", self.clock.wall_interval(1.0) if self.clock.ready else 1.0):  # 1 Hz, run clock
+        # the GCS heartbeat: 1 Hz of the run clock (5 Hz of wall time until the SITL's clock is known)
+        if self._due("heartbeat", min(1.0, self.clock.wall_interval(1.0)) if self.clock.settled else 0.2):
             for v in self.vehicles:
                 v.link.heartbeat()
         if not self.clock.ready:
@@ -281,8 +282,22 @@ class FlightDaemon:
             self._check_failsafes(now)
 
     # ================================================================== phases
+    def _warm_up(self) -> None:
+        """Compile the law before any link is open: a compile pause later would starve the heartbeats."""
+        warm = self._make_controller(np.tile([1.0, 0.0, 0.0, 0.0], (self.f.n, 1)))
+        p = np.zeros((self.f.n, 3))
+        shape = np.asarray(self.s.simulation.initial if self.s.simulation is not None else self.f.desired_shape, float)
+        p[:, : shape.shape[1]] = shape
+        p = p + np.linspace(0.0, 0.01, self.f.n)[:, None]
+        try:
+            warm.step(p, 0.01)
+            warm.step(p, 0.01)
+        except GeometryFault:
+            pass
+
     def _connect(self) -> None:
         self.phase = "connect"
+        self._warm_up()
         if self._src is None:
             from swarm.mocap.live import open_live_source
 
@@ -318,8 +333,7 @@ class FlightDaemon:
                                (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0), (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0)):
                 v.link.set_interval(msg_id, hz)
         deadline = time.monotonic() + 5.0
-        while not (self.clock.ready and (self.clock.kind == "wall"
-                                         or self.clock.samples[-1][1] - self.clock.samples[0][1] >= 0.6)):
+        while not self.clock.settled:
             if time.monotonic() > deadline:
                 raise UserError("no SYSTEM_TIME from the vehicles: flight.clock 'sim' needs the SITL's time "
                                 "(use clock: wall on hardware)")
@@ -382,12 +396,6 @@ class FlightDaemon:
             raise UserError("pre-flight: failsafe parameters not accepted: " + "; ".join(bad))
         for b in bad:
             self._event("warning", b)
-        warm = self._make_controller(np.tile([1.0, 0.0, 0.0, 0.0], (self.f.n, 1)))  # compile before flying
-        for _ in range(2):
-            try:
-                warm.step(self.pos, 0.01)
-            except GeometryFault:
-                break
         self._event("phase", "preflight ok", heading_offsets_deg={v.agent: round(math.degrees(v.h), 2)
                                                                   for v in self.vehicles})
 
@@ -773,7 +781,7 @@ class FlightDaemon:
             print(lines[0], flush=True)
 
     def _finish(self, status: str) -> None:
-        lat = np.array(self.latencies) if self.latencies else np.array([np.nan])
+        lat = np.array(self.latencies)
         t = np.array(self.err_t)
         norm = np.array(self.err_norm)
         tail = norm[t >= t[-1] * 0.9] if t.size else norm
@@ -791,7 +799,8 @@ class FlightDaemon:
             "error_norm_settled_mean": float(tail.mean()) if tail.size else None,
             "settling_time_s": settling_time(t, norm) if t.size > 1 else None,
             "max_speed": {v.agent: v.max_speed for v in self.vehicles},
-            "latency_ms": {"p50": float(np.nanpercentile(lat, 50)), "p99": float(np.nanpercentile(lat, 99))},
+            "latency_ms": ({"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
+                           if self.latencies else None),
             "cpu_ms_per_frame": float(np.mean(self.cpu) * 1e3) if self.cpu else None,
             "failsafes": self.failsafes,
             "w_hat_final": ({self.f.ids[i]: self.controller.w_hat[r].tolist() for r, i in enumerate(self.f.followers)}

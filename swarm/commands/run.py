@@ -40,7 +40,7 @@ def run(args) -> int:
     summary = d.run()
     print(f"run directory: {out}")
     print(f"status: {summary['status']}")
-    if summary.get("error_norm_final") is not None:
+    if summary.get("error_norm_final") is not None and summary.get("latency_ms"):
         print(f"formation error norm: {summary['error_norm_initial']:.4f} -> {summary['error_norm_final']:.4f} "
               f"(settled mean {summary['error_norm_settled_mean']:.4f}); latency p50 {summary['latency_ms']['p50']:.3f} ms, "
               f"p99 {summary['latency_ms']['p99']:.3f} ms")
