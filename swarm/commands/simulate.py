@@ -7,7 +7,6 @@ fault or a crash is reported in one line (exit 1).
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 from swarm.config import MODELS, Ctx, load_scenario, parse_control, parse_simulation
