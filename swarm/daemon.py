@@ -586,6 +586,9 @@ class FlightDaemon:
 
     def _formation(self) -> None:
         self.controller = self._make_controller(self.local_frames)
+        g = self.controller.gains
+        self.rec.write_law({"gains": {"kp": g.kp, "ke": g.ke, "alpha": g.alpha, "v_max": g.v_max},
+                            "local_frames": {a: self.local_frames[k].tolist() for k, a in enumerate(self.f.ids)}})
         self.rec.start_formation()
         # leaders follow their plan from their start targets (exact leader-leader distances)
         self._leader_p = (self.targets if hasattr(self, "targets") else self.pos).copy()

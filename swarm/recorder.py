@@ -4,6 +4,7 @@
     events.jsonl       phases, mode changes, acks, failsafes, brake/freeze changes, with run and wall times
     mocap.csv          every mocap frame as received (world Z-up m, quaternions [w,x,y,z], valid flags)
     local_frames.json  each vehicle's fixed local NED frame Q_i (quaternion local -> world), heading offset
+    law.json           the gains (v_max as the limits imposed it) and the Q_i the law ran with
     law_inputs.csv     per formation frame: law time, dt, positions and freeze mask used, commands out (full
                        precision): what `swarm replay RUNDIR` needs to reproduce the setpoints exactly
     timeseries.csv     the core columns (t, positions, edge errors, estimates, commands) + setpoints + latency
@@ -53,6 +54,10 @@ class RunRecorder:
 
     def write_local_frames(self, frames: dict[str, dict[str, Any]]) -> None:
         (self.out / "local_frames.json").write_text(json.dumps(frames, indent=2) + "\n")
+
+    def write_law(self, law: dict[str, Any]) -> None:
+        """The gains (with the v_max the limits imposed) and the Q_i the law runs with (law.json)."""
+        (self.out / "law.json").write_text(json.dumps(law, indent=2) + "\n")
 
     def write_summary(self, summary: dict[str, Any]) -> None:
         tmp = self.out / "summary.json.tmp"
