@@ -1,21 +1,23 @@
-"""One simulated vehicle's MAVLink 2 face, following ArduCopter's conventions (docs/sitl.md).
+"""One simulated vehicle's MAVLink 2 face, following ArduCopter's conventions (docs/sitl.md, "MAVLink face").
 
 `MavlinkVehicle` owns one UDP socket bound to its port and one pymavlink ``MAVLink`` codec.  It
-answers whoever last sent to it (plus an optional fixed ground-station address), parses what it
-receives (robustly: malformed bytes are counted, never raised), and turns commands into targets of
-the shared `VehicleBank` row it flies.  All timing is simulated time: the runner calls
-:meth:`tick` every control period with the bank's clock.
+answers whoever last sent it a valid message (plus an optional fixed ground-station address),
+parses what it receives (robustly: malformed bytes are counted, never raised), and turns commands
+into targets of the shared `VehicleBank` row it flies.  All timing is simulated time: the runner
+calls :meth:`tick` every control period with the bank's clock.
 
 Flight behaviour follows the Crazyflie (velocity targets do not hold position; takeoff and landing
 are ramps of a position target); the MAVLink face follows ArduCopter (modes, acks, refusals,
-GUID_TIMEOUT, the GCS failsafe, SET_POSITION_TARGET_LOCAL_NED frames and masks).
+GUID_TIMEOUT, the GCS and battery failsafes, SET_POSITION_TARGET_LOCAL_NED frames and masks).
 """
 from __future__ import annotations
 
 import hashlib
 import math
 import socket
+import struct
 import time
+import types
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable
 
@@ -31,17 +33,26 @@ if TYPE_CHECKING:  # pragma: no cover
 
 # ArduCopter flight modes (custom_mode numbers)
 STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 3, 4, 5, 6, 9, 17
-MODE_NAMES = {STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED", LOITER: "LOITER",
-              RTL: "RTL", LAND: "LAND", BRAKE: "BRAKE"}
+MODE_NAMES = {STABILIZE: "STABILIZE", 1: "ACRO", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
+              LOITER: "LOITER", RTL: "RTL", 7: "CIRCLE", LAND: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
+              15: "AUTOTUNE", 16: "POSHOLD", BRAKE: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS",
+              21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE",
+              27: "AUTO_RTL", 28: "TURTLE"}
 SUPPORTED_MODES = {STABILIZE, ALT_HOLD, GUIDED, LOITER, RTL, LAND, BRAKE}
-ARMABLE_MODES = {STABILIZE, ALT_HOLD, GUIDED, LOITER}
-GUIDED_FLAG_MODES = {AUTO, GUIDED, RTL, LOITER}
+ARMABLE_MODES = {STABILIZE, ALT_HOLD, GUIDED, LOITER}  # Mode::allows_arming
+GUIDED_FLAG_MODES = {AUTO, GUIDED, RTL, LOITER, BRAKE}  # GCS_MAVLINK_Copter::base_mode (4.5)
 
-FORCE_ARM_CODE = 21196
+FORCE_ARM_CODE = 2989  # GCS_MAVLINK::magic_force_arm_value (skip arming checks)
+FORCE_DISARM_CODE = 21196  # GCS_MAVLINK::magic_force_disarm_value (disarm in flight)
+REBOOT_WHILE_ARMED_CODE = 20190226  # MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN param6
+PEER_TIMEOUT = 3.0  # s: telemetry also goes to every other sender heard from this recently
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-UNSIGNED_OK = {mavlink.MAVLINK_MSG_ID_RADIO_STATUS, 166}  # ArduPilot's accept list (166: RADIO)
+UNSIGNED_OK = {mavlink.MAVLINK_MSG_ID_RADIO_STATUS, mavlink.MAVLINK_MSG_ID_RADIO}  # GCS_Signing.cpp accept_list
 SIGNING_EPOCH = 1420070400  # 2015-01-01, MAVLink 2 signing timestamps count 10 us from it
 EARTH_RADIUS = 6378137.0
+MAX_DATAGRAM = 8192  # bytes parsed per datagram (a MAVLink frame is at most 280 bytes)
+LAND_DETECT_S = 1.0  # ArduCopter LAND_DETECTOR_TRIGGER_SEC
+MAX_SANE_VEL = 1000.0  # m/s: GCS_MAVLINK_Copter::sane_vel_or_acc_vector
 
 # type_mask bits (POSITION_TARGET_TYPEMASK)
 POS_IGNORE, VEL_IGNORE, ACC_IGNORE = 0b111, 0b111 << 3, 0b111 << 6
@@ -57,14 +68,18 @@ PARAM_TABLE: dict[str, tuple[float, int, float, float]] = {
     "FS_GCS_TIMEOUT": (5.0, P_REAL32, 2.0, 120.0),
     "DISARM_DELAY": (10, P_INT8, 0, 127),
     "LAND_SPEED": (50, P_INT16, 30, 200),  # cm/s
+    "WPNAV_SPEED": (100, P_REAL32, 10, 2000),  # cm/s (Crazyflie-like, not ArduCopter's 1000)
     "WPNAV_SPEED_UP": (50, P_REAL32, 10, 1000),  # cm/s, takeoff climb rate (Crazyflie-like, not 250)
+    "WPNAV_SPEED_DN": (50, P_REAL32, 10, 500),  # cm/s (Crazyflie-like, not 150)
     "WP_YAW_BEHAVIOR": (2, P_INT8, 0, 3),
-    "RTL_ALT": (100, P_INT32, 20, 300000),  # cm
+    "RTL_ALT": (100, P_INT32, 20, 300000),  # cm (indoor, not 1500)
+    "RTL_LOIT_TIME": (5000, P_INT32, 0, 60000),  # ms
     "BATT_LOW_VOLT": (3.3, P_REAL32, 0.0, 100.0),
     "BATT_CRT_VOLT": (3.1, P_REAL32, 0.0, 100.0),
     "BATT_LOW_TIMER": (10, P_INT8, 0, 120),
-    "BATT_FS_LOW_ACT": (0, P_INT8, 0, 5),
-    "BATT_CAPACITY": (250, P_INT32, 0, 1_000_000),  # mAh
+    "BATT_FS_LOW_ACT": (0, P_INT8, 0, 7),
+    "BATT_FS_CRT_ACT": (0, P_INT8, 0, 7),
+    "BATT_CAPACITY": (250, P_INT32, 0, 1_000_000),  # mAh (informational: the airframe file sets the capacity)
     "ARMING_CHECK": (1, P_INT32, 0, 1 << 20),
 }
 
@@ -75,18 +90,22 @@ DEFAULT_RATES_HZ = {
     "SYSTEM_TIME": 1.0, "HOME_POSITION": 0.0, "AUTOPILOT_VERSION": 0.0,
 }
 STREAM_GROUPS = {
-    2: ("SYS_STATUS", "GPS_RAW_INT"),  # EXTENDED_STATUS
+    2: ("SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE"),  # EXTENDED_STATUS
     6: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),  # POSITION
     10: ("ATTITUDE",),  # EXTRA1
     11: ("VFR_HUD",),  # EXTRA2
-    12: ("BATTERY_STATUS", "SYSTEM_TIME", "EXTENDED_SYS_STATE"),  # EXTRA3
+    12: ("BATTERY_STATUS", "SYSTEM_TIME"),  # EXTRA3
 }
 MSG_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
 MSG_NAMES = {v: k for k, v in MSG_IDS.items()}
 FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255  # reports ArduCopter 4.5.7, official
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+                | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION)
+
+# FS_GCS_ENABLE / BATT_FS_*_ACT -> action, without SmartRTL or missions (their fallbacks)
+GCS_FS_ACTIONS = {1: "RTL", 2: "RTL", 3: "RTL", 4: "LAND", 5: "LAND", 6: "RTL", 7: "BRAKE"}
+BATT_FS_ACTIONS = {1: "LAND", 2: "RTL", 3: "RTL", 4: "LAND", 5: "TERMINATE", 6: "RTL", 7: "BRAKE"}
 
 
 def signing_key_from_text(text: str) -> bytes:
@@ -101,7 +120,36 @@ def signing_key_from_text(text: str) -> bytes:
 
 
 def signing_timestamp() -> int:
+    """Now, in MAVLink 2 signing units (10 us since 2015-01-01; wall clock, as ArduPilot's GPS/RTC time)."""
     return int((time.time() - SIGNING_EPOCH) * 1e5)
+
+
+def _check_signature(mav, msgbuf, src_system: int, src_component: int) -> bool:
+    """MAVLink 2 signature check as the C library does it (bound to a codec, replaces pymavlink's).
+
+    pymavlink's version records a new stream's timestamp *before* verifying the signature, so one
+    forged frame with a future timestamp locks the real sender out; here nothing is recorded unless
+    the signature verifies, and a stream's timestamp must then strictly increase (no replay)."""
+    sg = mav.signing
+    link_id = msgbuf[-13]
+    tlow, thigh = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+    ts = tlow + (thigh << 32)
+    key = (link_id, src_system, src_component)
+    last = sg.stream_timestamps.get(key)
+    if last is not None and ts <= last:
+        return False  # replayed or old
+    if last is None and ts + 6000 * 1000 < sg.timestamp:
+        return False  # a new stream more than a minute behind our clock
+    digest = hashlib.sha256(sg.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+    if digest != bytes(msgbuf[-6:]):
+        return False
+    sg.stream_timestamps[key] = ts
+    sg.timestamp = max(sg.timestamp, ts)
+    return True
+
+
+def _finite(*xs) -> bool:
+    return all(isinstance(x, (int, float)) and math.isfinite(x) for x in xs)
 
 
 @dataclass
@@ -126,6 +174,7 @@ class MavlinkVehicle:
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
         self.peer: tuple[str, int] | None = None
+        self.peers: dict[tuple[str, int], float] = {}
         self.gcs_stream = gcs_stream
         self.signing_key = signing_key
         self.params = {k: float(v[0]) for k, v in PARAM_TABLE.items()}
@@ -133,7 +182,8 @@ class MavlinkVehicle:
         self.params.update({k: float(v) for k, v in params.items()})
         self.m_ned = fr.world_to_ned(spec.heading_offset)[0]  # world -> local NED
         self.origin = np.asarray(spec.start, float).copy()
-        self.stats = dict(rx=0, tx=0, bad=0, rejected_signature=0, ignored_other_sysid=0, dropped_in=0, dropped_out=0)
+        self.stats = dict(rx=0, tx=0, bad=0, rejected_signature=0, ignored_other_sysid=0, dropped_in=0,
+                          dropped_out=0, oversize=0)
         self._in_queue: list[tuple[float, bytes, tuple[str, int]]] = []
         self._out_queue: list[_Out] = []
         self.events: list[tuple[float, str]] = []
@@ -141,9 +191,11 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ state
     def boot(self, t: float) -> None:
-        """Power-on (also after a reboot): STABILIZE, disarmed, no home, fresh codec and streams."""
+        """Power-on (also after a reboot): STABILIZE, disarmed, fresh codec and streams; SYSID_THISMAV
+        (and every other parameter) keeps its last set value, as in EEPROM."""
         self.boot_t = t
         self.rebooting_until = -1.0
+        self.reboot_requested_at: float | None = None
         self.mav = mavlink.MAVLink(None, srcSystem=int(self.params["SYSID_THISMAV"]), srcComponent=self.spec.compid)
         self.mav.robust_parsing = True
         if self.signing_key is not None:
@@ -152,23 +204,29 @@ class MavlinkVehicle:
             self.mav.signing.link_id = 0
             self.mav.signing.timestamp = signing_timestamp()
             self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_OK
+            self.mav.check_signature = types.MethodType(_check_signature, self.mav)
         self.mode = STABILIZE
         self.armed = False
-        self.airborne = False  # the bank row is armed (motors producing thrust)
-        self.nav = "idle"  # idle | hold | velocity | takeoff | land | rtl
+        self.airborne = False  # motors producing thrust (ArduCopter: not land_complete)
+        self.nav = "idle"  # idle | hold | velocity | posvel | accel | takeoff | land | rtl
         self.nav_t = t
         self.hold_pos = self.bank.pos[self.i].copy()
+        self.vel_target = np.zeros(3)  # world, for posvel / accel
+        self.acc_target = np.zeros(3)
         self.takeoff_alt = 0.0
         self.land_z = 0.0
+        self.rtl_phase = ""
         self.touchdown_t: float | None = None
         self.ground_since = t
         self.vel_cmd_t = -1e9
         self.vel_zeroed = False
-        self.home: np.ndarray | None = None
+        # home: with a (emulated) GPS fix ArduPilot sets home at boot; arming resets it
+        self.home: np.ndarray | None = self.bank.pos[self.i].copy() if self.sw.spec.emulate_gps else None
         self.gcs_last_hb: float | None = None
         self.gcs_failsafe = False
         self.batt_low_since: float | None = None
         self.batt_failsafe = False
+        self.batt_critical = False
         self.intervals = {name: (1.0 / hz if hz > 0 else None) for name, hz in DEFAULT_RATES_HZ.items()}
         self.next_due = {name: t for name in DEFAULT_RATES_HZ}
         self._param_names = sorted(self.params)
@@ -176,7 +234,8 @@ class MavlinkVehicle:
 
     @property
     def sysid(self) -> int:
-        return int(self.params["SYSID_THISMAV"])
+        """The system id in use (SYSID_THISMAV as it was at boot; a new value takes effect at reboot)."""
+        return int(self.mav.srcSystem)
 
     def event(self, text: str) -> None:
         self.events.append((self.sw.t, text))
@@ -203,23 +262,35 @@ class MavlinkVehicle:
     def _handle_datagram(self, data: bytes, addr: tuple[str, int], t: float) -> None:
         if t < self.rebooting_until:
             return
-        self.peer = addr
+        if len(data) > MAX_DATAGRAM:
+            self.stats["oversize"] += 1
+            data = data[:MAX_DATAGRAM]
+        mav = self.mav
+        # a UDP datagram is a frame boundary: a truncated frame never swallows the next datagram
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
         try:
-            msgs = self.mav.parse_buffer(data) or []
+            msgs = mav.parse_buffer(data) or []
         except Exception:  # noqa: BLE001 - malformed bytes must never stop a vehicle
             self.stats["bad"] += 1
-            self.mav.buf = bytearray()
-            self.mav.buf_index = 0
-            return
+            msgs = []
+        if mav.buf_len() > 0:
+            self.stats["bad"] += 1  # truncated frame at the end of the datagram
+        mav.buf = bytearray()
+        mav.buf_index = 0
         for msg in msgs:
             try:
-                self._dispatch(msg, t)
+                self._dispatch(msg, addr, t)
             except Exception:  # noqa: BLE001 - a bad field value (NaN, out of range) is dropped, counted
                 self.stats["bad"] += 1
 
     def _send(self, msg) -> None:
         if self.sw.t < self.rebooting_until:
             return
+        if self.signing_key is not None:  # keep the signing clock at least at real time (ArduPilot: GPS time)
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp())
         try:
             buf = msg.pack(self.mav)
         except Exception:  # noqa: BLE001
@@ -238,23 +309,32 @@ class MavlinkVehicle:
         if self.spec.link.loss > 0 and self.rng.random() < self.spec.link.loss:
             self.stats["dropped_out"] += 1
             return
-        for addr in (self.peer, self.gcs_stream):
-            if addr is not None:
-                try:
-                    self.sock.sendto(buf, addr)
-                    self.stats["tx"] += 1
-                except OSError:
-                    pass  # nobody listening (ICMP unreachable): keep flying
+        dests = [self.peer] if self.peer is not None else []
+        if len(self.peers) > 1:
+            now = self.sw.t
+            for addr, seen in list(self.peers.items()):
+                if now - seen > PEER_TIMEOUT:
+                    del self.peers[addr]
+                elif addr not in dests:
+                    dests.append(addr)
+        if self.gcs_stream is not None and self.gcs_stream not in dests:
+            dests.append(self.gcs_stream)
+        for addr in dests:
+            try:
+                self.sock.sendto(buf, addr)
+                self.stats["tx"] += 1
+            except OSError:
+                pass  # nobody listening (ICMP unreachable): keep flying
 
     def flush_queues(self, t: float) -> None:
         if self._in_queue:
-            due = [q for q in self._in_queue if q[0] <= t]
-            self._in_queue = [q for q in self._in_queue if q[0] > t]
+            due = [q for q in self._in_queue if q[0] <= t + 1e-9]
+            self._in_queue = [q for q in self._in_queue if q[0] > t + 1e-9]
             for _, data, addr in due:
                 self._handle_datagram(data, addr, t)
         if self._out_queue:
-            due = [q for q in self._out_queue if q.due <= t]
-            self._out_queue = [q for q in self._out_queue if q.due > t]
+            due = [q for q in self._out_queue if q.due <= t + 1e-9]
+            self._out_queue = [q for q in self._out_queue if q.due > t + 1e-9]
             for q in due:
                 self._transmit(q.data)
 
@@ -267,7 +347,7 @@ class MavlinkVehicle:
         tc = getattr(msg, "target_component", 0)
         return tc in (0, self.spec.compid)
 
-    def _dispatch(self, msg, t: float) -> None:
+    def _dispatch(self, msg, addr: tuple[str, int], t: float) -> None:
         mid = msg.get_msgId()
         if mid < 0:  # MAVLink_bad_data: bad CRC, junk, or a signature that does not verify
             reason = getattr(msg, "reason", "")
@@ -276,15 +356,18 @@ class MavlinkVehicle:
             else:
                 self.stats["bad"] += 1
             return
+        if isinstance(msg, mavlink.MAVLink_unknown):  # a message id this dialect does not know
+            self.stats["bad"] += 1
+            return
         self.stats["rx"] += 1
+        self.peer = addr  # answer whoever last sent a valid (and, with a key, signed) message
+        self.peers[addr] = t  # ... and every other sender heard from in the last PEER_TIMEOUT s (a second GCS,
+        # `swarm estop` from another terminal), as a telemetry radio broadcasts to every ground station
         self.sw.record_in(self, msg)
         name = msg.get_type()
         if name == "HEARTBEAT":
             if msg.get_srcSystem() == int(self.params["SYSID_MYGCS"]):
                 self.gcs_last_hb = t
-                if self.gcs_failsafe:
-                    self.gcs_failsafe = False
-                    self.event("GCS heartbeat back: failsafe cleared")
             return
         if not self._for_me(msg):
             return
@@ -298,60 +381,119 @@ class MavlinkVehicle:
         tc = msg.get_srcComponent() if msg is not None else 0
         self._send(self.mav.command_ack_encode(command, result, 0, 0, ts, tc))
 
+    def _run_command(self, msg, p: list[float], frame: int | None, t: float) -> None:
+        try:
+            result = self._command(msg.command, p, t, frame)
+        except Exception:  # noqa: BLE001 - a value the handler could not use: refuse, do not go silent
+            self.stats["bad"] += 1
+            result = FAILED
+        self._ack(msg.command, result, msg)
+
     def _on_command_long(self, msg, t: float) -> None:
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
-        self._ack(msg.command, self._command(msg.command, p, t, msg), msg)
+        self._run_command(msg, p, None, t)
 
     def _on_command_int(self, msg, t: float) -> None:
         p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7, msg.z]
-        self._ack(msg.command, self._command(msg.command, p, t, msg), msg)
+        self._run_command(msg, p, msg.frame, t)
 
-    def _command(self, cmd: int, p: list[float], t: float, msg) -> int:
+    def _command(self, cmd: int, p: list[float], t: float, frame: int | None) -> int:
         M = mavlink
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = abs(p[1] - FORCE_ARM_CODE) < 0.5
-            return self.arm(force) if p[0] > 0.5 else self.disarm(force, "GCS")
+            if p[0] == 1.0:
+                return self.arm(force=p[1] == FORCE_ARM_CODE)
+            if p[0] == 0.0:
+                return self.disarm(p[1] == FORCE_DISARM_CODE, "GCS")
+            return UNSUPPORTED
         if cmd == M.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                return UNSUPPORTED
-            return self.set_mode(int(p[1]), "GCS")
+            return self._set_mode_common(p[0], p[1], "GCS")
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
-            return self.takeoff(p[6])
+            if frame is not None and frame not in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+                return DENIED
+            return self.takeoff(p[6], must_navigate=p[2] == 0.0)
         if cmd == M.MAV_CMD_NAV_LAND:
-            return self.set_mode(LAND, "GCS land command") if self.armed else FAILED
+            return self.set_mode(LAND, "GCS land command")
+        if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self.set_mode(RTL, "GCS RTL command")
+        if cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
+            return self.set_mode(LOITER, "GCS loiter command")
         if cmd == M.MAV_CMD_DO_FLIGHTTERMINATION:
-            if p[0] > 0.5:
+            if _finite(p[0]) and p[0] > 0.5:
                 self.disarm(True, "flight termination")
+                return ACCEPTED
+            return FAILED
+        if cmd == M.MAV_CMD_CONDITION_YAW:
+            return self._condition_yaw(p)
+        if cmd == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            if p[0] not in (1.0, 3.0):
+                return UNSUPPORTED
+            if self.armed and p[5] != REBOOT_WHILE_ARMED_CODE:
+                self.statustext("Reboot: disarm first")
+                return FAILED
+            self.reboot_requested_at = t  # after the ack has gone out
             return ACCEPTED
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(int(p[0]), p[1])
+            return self._set_interval(p[0], p[1])
         if cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            name = MSG_NAMES.get(int(p[0]))
+            name = MSG_NAMES.get(int(p[0])) if _finite(p[0]) else None
             if name is None:
                 return FAILED
             iv = self.intervals[name]
-            self._send(self.mav.message_interval_encode(int(p[0]), -1 if iv is None else int(iv * 1e6)))
+            self._send(self.mav.message_interval_encode(int(p[0]), 0 if iv is None else int(round(iv * 1e6))))
             return ACCEPTED
         if cmd == M.MAV_CMD_REQUEST_MESSAGE:
-            return self._send_named(MSG_NAMES.get(int(p[0])), t)
+            name = MSG_NAMES.get(int(p[0])) if _finite(p[0]) else None
+            if name is None:
+                return FAILED
+            self._send_named(name, t)
+            return ACCEPTED
         if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            return self._send_named("AUTOPILOT_VERSION", t)
+            if p[0] != 1.0:
+                return FAILED
+            self._send_named("AUTOPILOT_VERSION", t)
+            return ACCEPTED
         if cmd == M.MAV_CMD_GET_HOME_POSITION:
-            return self._send_named("HOME_POSITION", t)
+            if self.home is None:
+                return FAILED
+            self._send_named("HOME_POSITION", t)
+            return ACCEPTED
         return UNSUPPORTED
 
-    def _set_interval(self, msg_id: int, interval_us: float) -> int:
-        name = MSG_NAMES.get(msg_id)
-        if name is None or not math.isfinite(interval_us):
+    def _set_mode_common(self, base_mode: float, custom_mode: float, reason: str) -> int:
+        """GCS_MAVLINK::_set_mode_common: only custom modes; unknown or refused -> FAILED."""
+        if not _finite(base_mode) or not int(base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return DENIED
+        if not _finite(custom_mode) or custom_mode < 0:
             return FAILED
-        if interval_us < 0:
-            self.intervals[name] = None
-        elif interval_us == 0:
+        return self.set_mode(int(custom_mode), reason)
+
+    def _set_interval(self, msg_id: float, interval_us: float) -> int:
+        """GCS_MAVLINK::set_message_interval: 0 = default, -1 = stop, < 1 ms = 1 ms, > 60 s = 60 s."""
+        name = MSG_NAMES.get(int(msg_id)) if _finite(msg_id) else None
+        if name is None:
+            return DENIED
+        if not _finite(interval_us):
+            return FAILED
+        if interval_us == 0:
             hz = DEFAULT_RATES_HZ[name]
             self.intervals[name] = 1.0 / hz if hz > 0 else None
+        elif interval_us == -1:
+            self.intervals[name] = None
         else:
-            self.intervals[name] = max(interval_us * 1e-6, 0.001)
+            self.intervals[name] = min(max(interval_us, 1000.0), 60e6) * 1e-6
         self.next_due[name] = self.sw.t
+        return ACCEPTED
+
+    def _condition_yaw(self, p: list[float]) -> int:
+        """MAV_CMD_CONDITION_YAW: param1 angle 0..360 deg, param3 direction for a relative turn, param4 1 = relative."""
+        if not (_finite(p[0], p[3]) and 0.0 <= p[0] <= 360.0 and p[3] in (0.0, 1.0)):
+            return FAILED
+        if self.airborne and self.mode == GUIDED:
+            yaw_ned = math.radians(p[0])
+            if p[3] == 1.0:
+                direction = -1.0 if _finite(p[2]) and p[2] < 0 else 1.0
+                yaw_ned = float(self.sw.yaw_ned[self.i]) + direction * yaw_ned
+            self.bank._set_yaw(np.array([self.i]), fr.yaw_world_from_ned(yaw_ned, self.spec.heading_offset), None)
         return ACCEPTED
 
     def _on_request_data_stream(self, msg, t: float) -> None:
@@ -363,11 +505,8 @@ class MavlinkVehicle:
                 self.next_due[name] = t
 
     def _on_set_mode(self, msg, t: float) -> None:
-        if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            result = UNSUPPORTED
-        else:
-            result = self.set_mode(int(msg.custom_mode), "GCS")
-        self._ack(mavlink.MAVLINK_MSG_ID_SET_MODE, result, msg)
+        # ArduPilot acks SET_MODE with a COMMAND_ACK for "command" 11 (GCS_MAVLINK::handle_set_mode)
+        self._ack(mavlink.MAVLINK_MSG_ID_SET_MODE, self._set_mode_common(msg.base_mode, msg.custom_mode, "GCS"), msg)
 
     # --- params
     def _param_value(self, name: str) -> None:
@@ -392,14 +531,12 @@ class MavlinkVehicle:
     def _on_param_set(self, msg, t: float) -> None:
         name = _pname(msg.param_id)
         if name not in self.params or not math.isfinite(msg.param_value):
-            return  # ArduPilot ignores unknown names
+            return  # ArduPilot ignores unknown names and NaN/inf values
         lo, hi = PARAM_TABLE[name][2:] if name in PARAM_TABLE else (-math.inf, math.inf)
         value = float(min(max(msg.param_value, lo), hi))
         if name in PARAM_TABLE and PARAM_TABLE[name][1] != P_REAL32:
             value = float(round(value))
         self.params[name] = value
-        if name == "SYSID_THISMAV":
-            self.mav.srcSystem = int(value)
         self._param_value(name)
 
     # --- external position
@@ -415,55 +552,99 @@ class MavlinkVehicle:
 
     # --- setpoints
     def _on_set_position_target_local_ned(self, msg, t: float) -> None:
-        if self.mode != GUIDED or not self.armed:
+        """GCS_MAVLINK_Copter::handle_message_set_position_target_local_ned, on this vehicle's targets."""
+        if self.mode != GUIDED:
             return
-        frame = msg.coordinate_frame
-        mask = msg.type_mask
         M = mavlink
+        frame, mask = msg.coordinate_frame, msg.type_mask
         if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
                          M.MAV_FRAME_BODY_OFFSET_NED):
             self._stop("unsupported frame %d" % frame)
             return
-        pos_ignore, vel_ignore = bool(mask & POS_IGNORE), bool(mask & VEL_IGNORE)
-        if mask & FORCE_SET or (pos_ignore and vel_ignore):
-            self._stop("invalid type_mask 0x%x" % mask)
+        pos_ignore, vel_ignore, acc_ignore = bool(mask & POS_IGNORE), bool(mask & VEL_IGNORE), bool(mask & ACC_IGNORE)
+        if mask & FORCE_SET and not acc_ignore:
+            self._stop("force set in type_mask 0x%x" % mask)
             return
         pos = np.array([msg.x, msg.y, msg.z], float)
         vel = np.array([msg.vx, msg.vy, msg.vz], float)
-        if (not pos_ignore and not np.all(np.isfinite(pos))) or (not vel_ignore and not np.all(np.isfinite(vel))):
-            self._stop("non-finite target")
+        acc = np.array([msg.afx, msg.afy, msg.afz], float)
+        if ((not pos_ignore and not np.all(np.isfinite(pos)))
+                or (not vel_ignore and not (np.all(np.isfinite(vel)) and np.all(np.abs(vel) < MAX_SANE_VEL)))
+                or (not acc_ignore and not (np.all(np.isfinite(acc)) and np.all(np.abs(acc) < MAX_SANE_VEL)))):
+            self._stop("non-finite or insane target")
             return
-        yaw_ned_now = self.sw.yaw_ned[self.i]
+        if pos_ignore and vel_ignore and acc_ignore:
+            self._stop("invalid type_mask 0x%x" % mask)
+            return
         body = frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
-        if body:  # body frames rotate by heading only (ArduCopter)
+        yaw_ned_now = float(self.sw.yaw_ned[self.i])
+        if body:  # body frames rotate by heading only (ArduCopter's rotate_body_frame_to_NE)
             c, s = math.cos(yaw_ned_now), math.sin(yaw_ned_now)
             rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            pos, vel = rot @ pos, rot @ vel
+            pos, vel, acc = rot @ pos, rot @ vel, rot @ acc
         yaw = yaw_rate = None
         if not mask & YAW_IGNORE and math.isfinite(msg.yaw):
-            yaw = fr.yaw_world_from_ned(msg.yaw, self.spec.heading_offset)
+            yaw_ned = msg.yaw + (yaw_ned_now if body else 0.0)  # body frames: yaw is relative
+            yaw = fr.yaw_world_from_ned(yaw_ned, self.spec.heading_offset)
         elif not mask & YAW_RATE_IGNORE and math.isfinite(msg.yaw_rate):
             yaw_rate = -msg.yaw_rate  # NED yaw rate is clockwise, world counter-clockwise
-        if not self.airborne:
-            return  # on the ground GUIDED needs a takeoff first (ArduCopter)
+        if not self.airborne or not self.armed:
+            return  # on the ground GUIDED needs a takeoff first (ArduCopter: is_disarmed_or_landed)
+        b, i = self.bank, self.i
         if not pos_ignore:
             offset = frame != M.MAV_FRAME_LOCAL_NED
-            p_world = (self.bank.est_pos[self.i] + self.m_ned.T @ pos) if offset else (self.origin + self.m_ned.T @ pos)
+            p_world = (b.est_pos[i] + self.m_ned.T @ pos) if offset else (self.origin + self.m_ned.T @ pos)
+            if not vel_ignore:  # position + velocity: the target moves at the velocity (posvel controller)
+                v_world = self.m_ned.T @ vel
+                if yaw is None and yaw_rate is None:
+                    yaw = self._default_yaw(v_world)
+                self.hold_pos = p_world
+                self.vel_target = v_world
+                self.nav = "posvel"
+                self.vel_cmd_t = t
+                self.vel_zeroed = False
+                b.set_position_target(i, p_world, yaw=yaw)
+                if yaw_rate is not None:
+                    b._set_yaw(np.array([i]), None, yaw_rate)
+                return
+            if yaw is None and yaw_rate is None:
+                d = p_world - b.est_pos[i]
+                # the position loop's desired velocity is pos_kp x distance: face it as ArduCopter faces its own
+                yaw = self._default_yaw(d * float(b.gp[i, K.G_POS_KP]))
             self.nav = "hold"
             self.hold_pos = p_world
-            self.bank.set_position_target(self.i, p_world, yaw=yaw)
+            b.set_position_target(i, p_world, yaw=yaw)
+            if yaw_rate is not None:
+                b._set_yaw(np.array([i]), None, yaw_rate)
             return
-        v_world = self.m_ned.T @ vel
-        if yaw is None and yaw_rate is None:
-            if int(self.params["WP_YAW_BEHAVIOR"]) != 0 and math.hypot(v_world[0], v_world[1]) > 0.1:
-                yaw = math.atan2(v_world[1], v_world[0])  # default yaw: face along the velocity
-        self.bank.set_velocity_target(self.i, v_world, yaw_rate=yaw_rate, yaw=yaw)
-        self.nav = "velocity"
+        if not vel_ignore:
+            v_world = self.m_ned.T @ vel
+            if yaw is None and yaw_rate is None:
+                yaw = self._default_yaw(v_world)
+            b.set_velocity_target(i, v_world, yaw_rate=yaw_rate, yaw=yaw)
+            self.nav = "velocity"
+        else:  # acceleration only: the velocity target integrates it (ArduCopter's accel controller)
+            self.acc_target = self.m_ned.T @ acc
+            if self.nav not in ("velocity", "accel", "posvel"):
+                self.vel_target = np.zeros(3)
+            elif self.nav == "velocity":
+                self.vel_target = b.vel_sp[i].copy()
+            b.set_velocity_target(i, self.vel_target, yaw_rate=yaw_rate, yaw=yaw)
+            self.nav = "accel"
         self.vel_cmd_t = t
         self.vel_zeroed = False
 
+    def _default_yaw(self, v_world: np.ndarray) -> float | None:
+        """WP_YAW_BEHAVIOR != 0: face along the desired horizontal velocity once it exceeds 5 % of WPNAV_SPEED
+        (AC_PosControl::calculate_yaw_and_rate_yaw); None keeps the current yaw target."""
+        if int(self.params["WP_YAW_BEHAVIOR"]) == 0:
+            return None
+        if math.hypot(v_world[0], v_world[1]) > 0.05 * self.params["WPNAV_SPEED"] / 100.0:
+            return math.atan2(v_world[1], v_world[0])
+        return None
+
     def _stop(self, why: str) -> None:
-        """ArduCopter's guided init(true): stop where it is."""
+        """ArduCopter's mode_guided.init(true): stop where it is."""
         self.event(f"guided stop: {why}")
         if self.airborne:
             self._hold_here()
@@ -481,16 +662,20 @@ class MavlinkVehicle:
             if self.mode not in ARMABLE_MODES:
                 self.statustext("Arm: Mode not armable")
                 return FAILED
-            if self.bank.battery_voltage[self.i] < self.params["BATT_CRT_VOLT"] and self.params["ARMING_CHECK"]:
-                self.statustext("PreArm: Battery below critical voltage")
-                return FAILED
+            if self.params["ARMING_CHECK"]:
+                if self.gcs_failsafe:
+                    self.statustext("PreArm: GCS failsafe on")
+                    return FAILED
+                if self.bank.battery_voltage[self.i] < self.params["BATT_CRT_VOLT"] or self.batt_failsafe:
+                    self.statustext("PreArm: Battery below minimum arming voltage")
+                    return FAILED
         self.armed = True
+        self.airborne = False
         self.home = self.bank.pos[self.i].copy()
         self.ground_since = self.sw.t
         self.nav = "idle"
-        self.event("armed")
-        if self.intervals["HOME_POSITION"] is None:
-            self._send_named("HOME_POSITION", self.sw.t)
+        self.event("armed" + (" (forced)" if force else ""))
+        self._send_named("HOME_POSITION", self.sw.t)  # ArduPilot sends HOME when it is set
         return ACCEPTED
 
     def disarm(self, force: bool, reason: str) -> int:
@@ -508,25 +693,27 @@ class MavlinkVehicle:
 
     def set_mode(self, mode: int, reason: str) -> int:
         if mode not in SUPPORTED_MODES:
-            return FAILED if mode in MODE_NAMES else UNSUPPORTED
-        changed = mode != self.mode
+            return FAILED  # Copter::set_mode: the mode does not exist (here)
+        if mode == self.mode:
+            return ACCEPTED  # ArduCopter does not re-init the current mode
         self.mode = mode
-        if changed:
-            self.event(f"mode {MODE_NAMES[mode]} ({reason})")
+        self.event(f"mode {MODE_NAMES[mode]} ({reason})")
         if self.airborne:
             if mode == LAND:
                 self._start_land()
             elif mode == RTL:
-                self.nav = "rtl"
-                self.nav_t = self.sw.t
-            elif changed or self.nav not in ("hold", "velocity", "takeoff"):
-                self._hold_here()
+                self._start_rtl()
+            else:
+                self._hold_here()  # GUIDED / LOITER / BRAKE / STABILIZE / ALT_HOLD: hold (no RC sticks)
         elif self.armed and mode == LAND:
             self.disarm(False, "LAND on the ground")
         return ACCEPTED
 
-    def takeoff(self, alt: float) -> int:
-        if not self.armed or self.mode != GUIDED or self.airborne or not math.isfinite(alt) or alt <= 0:
+    def takeoff(self, alt: float, must_navigate: bool = True) -> int:
+        """Mode::do_user_takeoff: armed, landed, a mode with user takeoff (GUIDED, LOITER; ALT_HOLD unless
+        param3 = 0), climbing (alt > 0 above home)."""
+        user_takeoff = self.mode in (GUIDED, LOITER) or (self.mode == ALT_HOLD and not must_navigate)
+        if not self.armed or self.airborne or not user_takeoff or not _finite(alt) or alt <= 0:
             return FAILED
         self.takeoff_alt = float(alt)
         p = self.bank.pos[self.i].copy()
@@ -545,6 +732,13 @@ class MavlinkVehicle:
         self.hold_pos = self.bank.est_pos[self.i].copy()
         self.land_z = float(self.hold_pos[2])
         self.touchdown_t = None
+        self.bank.set_position_target(self.i, self.hold_pos, yaw=float(self.sw.yaw_world[self.i]))
+
+    def _start_rtl(self) -> None:
+        self.nav = "rtl"
+        self.rtl_phase = "climb"
+        self.nav_t = self.sw.t
+        self.hold_pos = self.bank.est_pos[self.i].copy()
 
     def statustext(self, text: str, severity: int = 4) -> None:
         self._send(self.mav.statustext_encode(severity, text.encode()[:50]))
@@ -555,19 +749,22 @@ class MavlinkVehicle:
         if t < self.rebooting_until:
             return
         self.flush_queues(t)
+        if self.reboot_requested_at is not None:
+            self.reboot(t, self.sw.spec.reboot_duration)
+            return
         if self.armed:
             self._fly(t, dt)
-            self._failsafes(t)
+        self._failsafes(t)
         self._telemetry(t)
 
     def _fly(self, t: float, dt: float) -> None:
         b, i = self.bank, self.i
         landed = bool(b.landed[i])
+        home = self.home if self.home is not None else self.origin
         if self.nav == "takeoff":
-            home_z = self.home[2] if self.home is not None else 0.0
-            target = home_z + self.takeoff_alt
+            target = home[2] + self.takeoff_alt
             climb = self.params["WPNAV_SPEED_UP"] / 100.0
-            z = min(target, home_z + climb * (t - self.nav_t))
+            z = min(target, home[2] + climb * (t - self.nav_t))
             self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], z])
             b.pos_sp[i] = self.hold_pos
             if z >= target and b.pos[i, 2] > target - 0.1:
@@ -578,29 +775,46 @@ class MavlinkVehicle:
             b.set_position_target(i, [self.hold_pos[0], self.hold_pos[1], max(self.land_z, -0.3)])
             if landed:
                 self.touchdown_t = t if self.touchdown_t is None else self.touchdown_t
-                if t - self.touchdown_t >= 0.5:
+                if t - self.touchdown_t >= LAND_DETECT_S:
                     self.airborne = False
                     b.disarm(i)
                     self.disarm(False, "landed")
                     return
+            else:
+                self.touchdown_t = None
         elif self.nav == "rtl":
-            home = self.home if self.home is not None else self.origin
-            alt = max(float(b.pos[i, 2]), home[2] + self.params["RTL_ALT"] / 100.0)
-            b.set_position_target(i, [home[0], home[1], alt])
-            if math.hypot(b.pos[i, 0] - home[0], b.pos[i, 1] - home[1]) < 0.1:
-                self.set_mode(LAND, "RTL home")
-        elif self.nav == "velocity":
-            if t - self.vel_cmd_t > self.params["GUID_TIMEOUT"] and not self.vel_zeroed:
-                b.set_velocity_target(i, [0.0, 0.0, 0.0], yaw=float(self.sw.yaw_world[i]))
+            self._rtl(t, home)
+        elif self.nav in ("velocity", "posvel", "accel"):
+            stale = t - self.vel_cmd_t > self.params["GUID_TIMEOUT"]
+            if stale and not self.vel_zeroed:
                 self.vel_zeroed = True
                 self.event("GUID_TIMEOUT: velocity target zeroed")
-        # touchdown outside LAND and takeoff (flown into the floor): back to ground idle after 1 s
+                self.vel_target = np.zeros(3)
+                self.acc_target = np.zeros(3)
+                yaw = float(self.sw.yaw_world[i])
+                if self.nav == "posvel":
+                    b.set_position_target(i, self.hold_pos, yaw=yaw if b.yaw_mode[i] == K.YAW_RATE else None)
+                else:
+                    b.set_velocity_target(i, [0.0, 0.0, 0.0], yaw=yaw if b.yaw_mode[i] == K.YAW_RATE else None)
+            elif not stale and self.nav == "posvel":
+                self.hold_pos = self.hold_pos + self.vel_target * dt
+                b.pos_sp[i] = self.hold_pos
+            elif not stale and self.nav == "accel":
+                v = self.vel_target + self.acc_target * dt
+                vmax = self.params["WPNAV_SPEED"] / 100.0
+                h = math.hypot(v[0], v[1])
+                if h > vmax:
+                    v[:2] *= vmax / h
+                v[2] = min(max(v[2], -self.params["WPNAV_SPEED_DN"] / 100.0), self.params["WPNAV_SPEED_UP"] / 100.0)
+                self.vel_target = v
+                b.vel_sp[i] = v
+        # touchdown outside LAND and takeoff (flown into the floor): land detector -> ground idle
         if self.airborne and self.nav not in ("takeoff", "land"):
             if not landed:
                 self.touchdown_t = None
             elif self.touchdown_t is None:
                 self.touchdown_t = t
-            elif t - self.touchdown_t >= 1.0:
+            elif t - self.touchdown_t >= LAND_DETECT_S:
                 self.airborne = False
                 b.disarm(i)
                 self.nav = "idle"
@@ -611,41 +825,82 @@ class MavlinkVehicle:
             if delay > 0 and t - self.ground_since >= delay:
                 self.disarm(False, "auto-disarm after DISARM_DELAY")
 
+    def _rtl(self, t: float, home: np.ndarray) -> None:
+        """ModeRTL: climb to RTL_ALT (if lower), return over home, loiter RTL_LOIT_TIME, land (still RTL)."""
+        b, i = self.bank, self.i
+        alt = max(float(self.hold_pos[2]), home[2] + self.params["RTL_ALT"] / 100.0)
+        p = b.est_pos[i]
+        if self.rtl_phase == "climb":
+            b.set_position_target(i, [self.hold_pos[0], self.hold_pos[1], alt])
+            if p[2] > alt - 0.1:
+                self.rtl_phase = "return"
+        if self.rtl_phase == "return":
+            b.set_position_target(i, [home[0], home[1], alt])
+            if math.hypot(p[0] - home[0], p[1] - home[1]) < 0.1:
+                self.rtl_phase = "loiter"
+                self.nav_t = t
+        if self.rtl_phase == "loiter" and t - self.nav_t >= self.params["RTL_LOIT_TIME"] / 1000.0:
+            self.event("RTL: final descent")
+            self._start_land()
+
     def _failsafes(self, t: float) -> None:
+        # GCS failsafe (Copter::failsafe_gcs_check): only once heartbeats from SYSID_MYGCS have been seen
         fs = int(self.params["FS_GCS_ENABLE"])
-        if (fs and self.gcs_last_hb is not None and not self.gcs_failsafe
-                and t - self.gcs_last_hb > self.params["FS_GCS_TIMEOUT"]):
-            self.gcs_failsafe = True
-            self.event("GCS failsafe")
-            self.statustext("Failsafe: GCS", 2)
-            if not self.airborne:
-                self.disarm(True, "GCS failsafe on the ground")
-            elif fs in (5, 6):
-                self.set_mode(LAND, "GCS failsafe")
-            elif fs in (1, 2, 3, 4):
-                self.set_mode(RTL, "GCS failsafe")
+        if fs and self.gcs_last_hb is not None:
+            lost = t - self.gcs_last_hb > self.params["FS_GCS_TIMEOUT"]
+            if lost and not self.gcs_failsafe:
+                self.gcs_failsafe = True
+                self.event("GCS failsafe")
+                self.statustext("GCS Failsafe", 2)
+                self._failsafe_action(GCS_FS_ACTIONS.get(fs, "RTL"), "GCS failsafe")
+            elif not lost and self.gcs_failsafe:
+                self.gcs_failsafe = False
+                self.event("GCS failsafe cleared")
+        elif self.gcs_failsafe:
+            self.gcs_failsafe = False
+        # battery failsafe (AP_BattMonitor): low / critical voltage for BATT_LOW_TIMER seconds
         v = float(self.bank.battery_voltage[self.i])
-        low = self.params["BATT_LOW_VOLT"]
-        if low > 0 and v < low:
-            self.batt_low_since = t if self.batt_low_since is None else self.batt_low_since
-            if not self.batt_failsafe and t - self.batt_low_since >= self.params["BATT_LOW_TIMER"]:
-                self.batt_failsafe = True
-                self.event(f"battery failsafe ({v:.2f} V)")
-                self.statustext("Battery 1 is low", 2)
-                act = int(self.params["BATT_FS_LOW_ACT"])
-                if act == 1 and self.airborne:
-                    self.set_mode(LAND, "battery failsafe")
-                elif act == 2 and self.airborne:
-                    self.set_mode(RTL, "battery failsafe")
-        else:
+        low, crt = self.params["BATT_LOW_VOLT"], self.params["BATT_CRT_VOLT"]
+        level = "critical" if crt > 0 and v < crt else "low" if low > 0 and v < low else None
+        if level is None:
             self.batt_low_since = None
+            return
+        self.batt_low_since = t if self.batt_low_since is None else self.batt_low_since
+        if t - self.batt_low_since < self.params["BATT_LOW_TIMER"]:
+            return
+        if not self.batt_failsafe or (level == "critical" and not self.batt_critical):
+            self.batt_failsafe = True
+            self.batt_critical = level == "critical"
+            self.event(f"battery failsafe {level} ({v:.2f} V)")
+            self.statustext(f"Battery 1 is {level} {v:.2f}V", 2)
+            act = int(self.params["BATT_FS_CRT_ACT" if level == "critical" else "BATT_FS_LOW_ACT"])
+            if act:
+                self._failsafe_action(BATT_FS_ACTIONS.get(act, "LAND"), f"battery failsafe {level}")
+
+    def _failsafe_action(self, action: str, reason: str) -> None:
+        """Copter::do_failsafe_action after the common checks: nothing when disarmed, disarm on the ground."""
+        if not self.armed:
+            return
+        if not self.airborne:
+            self.disarm(True, f"{reason} on the ground")
+            return
+        if action == "TERMINATE":
+            self.disarm(True, reason)
+        elif action == "LAND":
+            if self.nav != "land":
+                self.set_mode(LAND, reason)
+        elif action == "RTL":
+            if self.mode != LAND:
+                self.set_mode(RTL, reason)
+        elif action == "BRAKE":
+            self.set_mode(BRAKE, reason)
 
     # ------------------------------------------------------------------ telemetry
     def _telemetry(self, t: float) -> None:
         if self.peer is None and self.gcs_stream is None:
             return
         for name, iv in self.intervals.items():
-            if iv is not None and t >= self.next_due[name]:
+            if iv is not None and t >= self.next_due[name] - 1e-9:
                 self._send_named(name, t)
                 nd = self.next_due[name] + iv
                 self.next_due[name] = nd if nd > t else t + iv
@@ -678,7 +933,8 @@ class MavlinkVehicle:
         return self.m_ned @ (b.est_pos[i] - self.origin), self.m_ned @ b.est_vel[i]
 
     def geodetic(self, p_ned: np.ndarray) -> tuple[int, int, int]:
-        """lat, lon (degE7) and altitude AMSL (mm) of a local NED position (flat earth about the origin)."""
+        """lat, lon (degE7) and altitude AMSL (mm) of a local NED position: flat earth about the vehicle's
+        start, whose own geodetic position is the configured origin plus its world start offset."""
         lat0, lon0, alt0 = self.sw.spec.origin
         start = self.origin
         lat_s = lat0 + math.degrees(start[1] / EARTH_RADIUS)
@@ -699,15 +955,15 @@ def _pname(pid) -> str:
 
 def _heartbeat(v: MavlinkVehicle, t: float):
     M = mavlink
-    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
     if v.mode in GUIDED_FLAG_MODES:
         base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
     if v.armed:
         base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-    if v.gcs_failsafe or v.batt_failsafe:
+    if v.gcs_failsafe or v.batt_failsafe:  # GCS_MAVLINK_Copter::vehicle_system_status
         status = M.MAV_STATE_CRITICAL
     else:
-        status = M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY
+        status = M.MAV_STATE_ACTIVE if (v.armed and v.airborne) else M.MAV_STATE_STANDBY
     return v.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, v.mode, status)
 
 

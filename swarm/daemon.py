@@ -670,6 +670,10 @@ class FlightDaemon:
             if hb is None or self.clock.rate * (wall - hb) > self.lim.link_timeout:
                 raise Abort(f"link to vehicle {v.agent} lost (no heartbeat for {self.lim.link_timeout:g} s): "
                             "landing the others; it lands by its GCS failsafe", exclude=(v.k,))
+            if not v.link.state.armed and self.phase in ("hover", "fix_frames", "goto_start", "formation") \
+                    and not self.dry_run:
+                raise Abort(f"vehicle {v.agent} disarmed in flight (emergency stop or a reboot?): landing the others",
+                            exclude=(v.k,))
             volt = v.link.state.voltage
             if volt is not None and volt < self.lim.low_battery_voltage and not self.dry_run:
                 raise Abort(f"vehicle {v.agent}: battery {volt:.2f} V below {self.lim.low_battery_voltage:g} V")

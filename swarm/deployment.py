@@ -513,3 +513,20 @@ register_section("signing", parse_signing)
 
 # The daemon sections (flight, limits, relay_mocap) register themselves too.
 from swarm import flight_config as _flight_config  # noqa: E402,F401
+
+
+def load_vehicles(path: str | Path):
+    """`vehicles` (+ the signing key and the ground station's sysid) of any config file, for tools
+    such as `swarm estop` that must work without the rest of a deployment being valid."""
+    path = Path(path)
+    ctx = Ctx(path)
+    raw = _load_yaml(path)
+    if not isinstance(raw, dict) or "vehicles" not in raw:
+        raise ctx.fail("top level", "missing key(s) vehicles")
+    top = {str(k): v for k, v in raw.items()}
+    vehicles = parse_vehicles(top["vehicles"], ctx, top)
+    key = parse_signing(top["signing"], ctx, top).key() if "signing" in top else None
+    gcs = 255
+    if isinstance(top.get("flight"), dict) and "gcs_sysid" in top["flight"]:
+        gcs = _int_in(ctx, "flight.gcs_sysid", top["flight"]["gcs_sysid"], 1, 255)
+    return vehicles, key, gcs
