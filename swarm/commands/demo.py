@@ -1,0 +1,44 @@
+"""`swarm demo [--out DIR] [--speed K]`: fly the paper's experiment triangle on the built-in SITL
+(wind, turbulence, a biased follower) with the daemon over real sockets, land, and plot."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from swarm.errors import UserError
+
+NAME = "demo"
+ORDER = 5
+HELP = "fly the experiment triangle on the built-in SITL over MAVLink + NatNet, then plot the run"
+
+
+def add_arguments(p):
+    p.add_argument("--out", default="runs/demo", help="output directory (default runs/demo)")
+    p.add_argument("--speed", type=float, default=2.0, help="SITL speed-up (simulated s per wall s, default 2)")
+    p.add_argument("--duration", type=float, help="formation phase length (s, default the config's 30 s)")
+
+
+def run(args) -> int:
+    from swarm.demo import run_demo
+
+    if not args.speed > 0:
+        raise UserError(f"--speed must be > 0, got {args.speed}")
+    out = Path(args.out)
+    print(f"swarm demo: SITL at {args.speed:g}x, experiment triangle in wind -> {out}", flush=True)
+    summary = run_demo(out, speed=args.speed, duration=args.duration)
+    run_dir = out / "run"
+    print(f"status: {summary['status']}")
+    if summary.get("error_norm_final") is not None:
+        print(f"formation error norm {summary['error_norm_initial']:.3f} -> {summary['error_norm_final']:.3f} "
+              f"(mean over the last 10 %: {summary['error_norm_settled_mean']:.3f}); follower estimate "
+              f"{[round(x, 3) for x in summary['w_hat_final']['3']]} m/s in its own NED frame")
+    try:
+        from swarm.plotting import plot_run
+
+        for p in plot_run(run_dir):
+            print(f"  {p}")
+    except UserError as e:
+        print(f"plots skipped: {e}")
+    print(f"run directory: {run_dir} (timeseries.csv, events.jsonl, session.tlog, summary.json); "
+          f"SITL truth: {out / 'truth.csv'}")
+    return 0 if summary["status"] == "ok" else 1

@@ -1,0 +1,96 @@
+"""`swarm demo`: the SITL and the daemon over real sockets, one command (the README's main job).
+
+Starts `swarm sitl` with the paper's experiment triangle in wind (configs/sitl/experiment_triangle_2d
+.yaml, on free UDP ports) in a child process, flies it with the daemon in this process (MAVLink over
+UDP, poses over NatNet through the motioncapture OptiTrack client), lands, writes the run directory
+and its plots, and stops the SITL.
+"""
+from __future__ import annotations
+
+import copy
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from swarm.errors import UserError
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO_CONFIG = ROOT / "configs" / "sitl" / "experiment_triangle_2d.yaml"
+
+
+def free_udp_block(n: int, start: int = 24560) -> int:
+    """A base port with ``n`` consecutive free UDP ports on loopback."""
+    for base in range(start, 60000, n + 3):
+        socks = []
+        try:
+            for k in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise UserError("no block of free UDP ports on 127.0.0.1")
+
+
+def demo_deployment(out: Path, config: Path = DEMO_CONFIG, duration: float | None = None) -> Path:
+    """A copy of the demo config with free MAVLink ports and NatNet command port, in ``out``."""
+    doc = yaml.safe_load(config.read_text())
+    n = len(doc["vehicles"])
+    base = free_udp_block(n + 2)
+    doc = copy.deepcopy(doc)
+    for k, key in enumerate(doc["vehicles"]):
+        doc["vehicles"][key]["mavlink"] = f"udpout:127.0.0.1:{base + k}"
+    doc.setdefault("sitl", {})
+    # the motioncapture client listens on the data port the server advertises: a free one, too
+    doc["sitl"]["natnet"] = dict(doc["sitl"].get("natnet") or {}, command_port=base + n, data_port=base + n + 1)
+    doc["mocap"] = dict(doc["mocap"], port_command=base + n)
+    if duration is not None:
+        doc.setdefault("flight", {})["duration"] = duration
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "demo-deployment.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def run_demo(out: Path, speed: float = 2.0, duration: float | None = None) -> dict:
+    from swarm.config import load_scenario
+    from swarm.daemon import FlightDaemon
+
+    out = Path(out)
+    if (out / "run" / "events.jsonl").exists():
+        raise UserError(f"{out} already holds a demo run; choose another --out")
+    cfg = demo_deployment(out, duration=duration)
+    log = open(out / "sitl.log", "w")
+    sitl = subprocess.Popen([sys.executable, "-m", "swarm", "sitl", str(cfg), "--speed", str(speed),
+                             "--truth", str(out / "truth.csv")], stdout=subprocess.PIPE, stderr=log, text=True)
+    try:
+        deadline = time.monotonic() + 30.0
+        while True:
+            line = sitl.stdout.readline()
+            if not line:
+                raise UserError(f"the SITL did not start (see {out / 'sitl.log'})")
+            print(f"  {line.rstrip()}", flush=True)
+            if line.startswith("sitl: running"):
+                break
+            if time.monotonic() > deadline:
+                raise UserError("the SITL did not start within 30 s")
+        s = load_scenario(cfg)
+        summary = FlightDaemon(s, out / "run", status=sys.stdout.isatty()).run()
+    finally:
+        if sitl.poll() is None:
+            sitl.send_signal(signal.SIGINT)
+            try:
+                sitl.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                sitl.kill()
+        log.close()
+    return summary
