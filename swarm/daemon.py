@@ -796,6 +796,7 @@ class FlightDaemon:
             "name": self.s.name,
             "status": status,
             "dry_run": self.dry_run,
+            "dimension": self.f.dimension,
             "clock": self.clock.kind,
             "clock_rate": self.clock.rate,
             "frames": self.frames,
