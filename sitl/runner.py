@@ -33,6 +33,8 @@ class SitlSwarm:
     """Build with a `SitlSpec`; then ``run(duration, speed)`` in this thread or ``start()`` a thread."""
 
     def __init__(self, spec: SitlSpec, speed: float | None = 1.0, event_sink: Callable[[str], None] | None = None):
+        if speed is not None and not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed must be > 0 (or None: as fast as possible), got {speed!r}")
         self.spec = spec
         self.speed = speed
         n = len(spec.vehicles)
@@ -83,6 +85,13 @@ class SitlSwarm:
                 occlusions=ns.occlusions, seed=spec.seed, clock=lambda: self.t, multicast=ns.multicast,
                 natnet_version=ns.version,
             )
+            try:  # bind now, so that a taken port is an error of the constructor (one line in `swarm sitl`)
+                self.natnet.start(stream=False)
+            except OSError as exc:
+                self.natnet = None
+                self.close()
+                raise OSError(f"cannot bind the NatNet command port {ns.host}:{ns.command_port}: {exc.strerror}"
+                              ) from None
         self._truth_file = None
         self._truth = None
         self._stop = threading.Event()
@@ -181,8 +190,6 @@ class SitlSwarm:
         t_end = None if duration is None else self.t + duration
         if self.spec.truth_path:
             self._open_truth()
-        if self.natnet is not None:
-            self.natnet.start(stream=False)
         next_tick = self.t
         mocap_dt = 1.0 / self.spec.natnet.rate_hz if self.natnet is not None else math.inf
         next_frame = self.t if self.natnet is not None else math.inf
