@@ -91,12 +91,12 @@ while True:
 """
 
 def _to_world(pos: np.ndarray, quat: np.ndarray, up_axis: str) -> tuple[np.ndarray, np.ndarray]:
-    """The one axis conversion of live poses into the Z-up world (via :mod:`swarm.mocap.axes`):
-    Y-up (x, y, z) -> (x, -z, y), q -> q_c q q_c* with q_c the +90 deg rotation about x."""
-    quat = axes.quat_to_world(quat / np.linalg.norm(quat), up_axis)
+    """The one axis conversion of live poses into the Z-up world (via :mod:`swarm.mocap.axes`), for
+    one pose or stacks (k, 3) / (k, 4) of unit quaternions: Y-up (x, y, z) -> (x, -z, y),
+    q -> q_c q q_c* with q_c the +90 deg rotation about x; quaternions returned with w >= 0."""
+    quat = axes.quat_to_world(quat, up_axis)
     pos = axes.position_to_world(pos, up_axis, "m")
-    if quat[0] < 0:
-        quat = -quat
+    quat = np.where(quat[..., :1] < 0, -quat, quat)
     return pos, quat
 
 
@@ -271,6 +271,7 @@ class LiveSource:
         frames: list[PoseFrame] = []
         if self._proc is None:
             return frames
+        received = time.perf_counter()
         fd = self._proc.stdout.fileno()
         while True:
             ready, _, _ = select.select([fd], [], [], 0.0)
@@ -280,6 +281,7 @@ class LiveSource:
             if not chunk:
                 self._eof = True
                 break
+            received = time.perf_counter()
             self._buf += chunk
         while b"\n" in self._buf:
             line, self._buf = self._buf.split(b"\n", 1)
@@ -288,7 +290,7 @@ class LiveSource:
             except ValueError:
                 continue
             if "t" in msg:
-                frames.append(self._frame(msg))
+                frames.append(self._frame(msg, received))
             elif "error" in msg:
                 raise UserError(f"{self.label} client for {self.host}: {msg['error']}")
         if self._eof:
@@ -300,17 +302,26 @@ class LiveSource:
             self.restarts += 1
         return frames
 
-    def _frame(self, msg: dict) -> PoseFrame:
+    def _frame(self, msg: dict, received: float | None = None) -> PoseFrame:
+        """All bodies of one frame converted at once (stacked arrays: this runs at 120-360 Hz)."""
         got = msg.get("b", {})
-        out: dict[str, BodyPose] = {}
-        for name in self.bodies.values():
+        names = list(self.bodies.values())
+        raw = np.full((len(names), 7), np.nan)
+        for k, name in enumerate(names):
             v = got.get(name)
-            if v is None or not all(map(math.isfinite, v)):
+            if v is not None and len(v) == 7:
+                raw[k] = v
+        ok = np.isfinite(raw).all(axis=1)
+        norm = np.linalg.norm(raw[:, 3:], axis=1)
+        ok &= norm > 0
+        pos, quat = _to_world(raw[:, :3], raw[:, 3:] / np.where(ok, norm, 1.0)[:, None], self.up_axis)
+        out: dict[str, BodyPose] = {}
+        for k, name in enumerate(names):
+            if ok[k]:
+                out[name] = BodyPose(name, pos[k], quat[k], valid=True)
+            else:
                 out[name] = BodyPose(name, _NAN3.copy(), _NAN4.copy(), valid=False)
-                continue
-            pos, quat = _to_world(np.asarray(v[:3], float), np.asarray(v[3:7], float), self.up_axis)
-            out[name] = BodyPose(name, pos, quat, valid=True)
-        return PoseFrame(t=float(msg["t"]), bodies=out, frame_number=None)
+        return PoseFrame(t=float(msg["t"]), bodies=out, frame_number=None, received=received)
 
     def _kill(self) -> None:
         proc, self._proc = self._proc, None

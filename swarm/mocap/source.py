@@ -28,6 +28,7 @@ class PoseFrame:
     t: float
     bodies: dict[str, BodyPose] = field(default_factory=dict)
     frame_number: int | None = None
+    received: float | None = None  # time.perf_counter() when this process received it (live sources)
 
 
 class PoseSource(Protocol):

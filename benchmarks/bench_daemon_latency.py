@@ -1,0 +1,108 @@
+"""Ground-station per-frame latency: from a mocap frame's arrival to the last setpoint datagram of
+that frame being sent, p50 and p99, and CPU time per frame, for 4, 20 and 100 vehicles at 120 Hz
+mocap, with the SITL (`swarm sitl`) in another process and recording on.
+
+Two arrival points are reported: the ground station's receipt of the frame from its mocap client
+process (``latency``, what the daemon logs per frame) and the mocap client's own UDP receipt
+(``from UDP``, which adds the client-process hop). Each run flies a 2D grid formation (two leaders,
+each follower seeing its three nearest earlier agents) for a formation phase of --duration s.
+
+    python benchmarks/bench_daemon_latency.py [--sizes 4 20 100] [--duration 10]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from swarm.demo import free_udp_block  # noqa: E402
+
+
+def grid_deployment(n: int, out: Path, duration: float) -> Path:
+    side = math.ceil(math.sqrt(n))
+    spacing = 0.6
+    shape = {k + 1: [float(k % side) * spacing, float(k // side) * spacing] for k in range(n)}
+    edges = [[1, 2]]
+    pts = np.array([shape[k + 1] for k in range(n)])
+    for k in range(2, n):
+        d = np.linalg.norm(pts[:k] - pts[k], axis=1)
+        for j in np.argsort(d)[:3]:
+            edges.append([int(j) + 1, k + 1])
+    base = free_udp_block(n + 2)
+    rng = np.random.default_rng(0)
+    start = {a: [p[0] + (0.08 * rng.standard_normal() if a > 2 else 0.0),
+                 p[1] + (0.08 * rng.standard_normal() if a > 2 else 0.0), 1.0] for a, p in shape.items()}
+    doc = {
+        "name": f"bench_grid_{n}",
+        "formation": {"dimension": 2, "rho": 0.15, "agents": list(shape), "leaders": [1, 2], "edges": edges,
+                      "desired": {"shape": shape}},
+        "control": {"kp": 0.1, "ke": 0.05, "alpha": 0.5},
+        "vehicles": {a: {"sysid": a, "mavlink": f"udpout:127.0.0.1:{base + a - 1}", "rigid_body": f"cf{a}"}
+                     for a in shape},
+        "mocap": {"type": "optitrack", "hostname": "127.0.0.1", "up_axis": "z", "port_command": base + n},
+        "flight": {"clock": "sim", "takeoff_height": 1.0, "hover_time": 1.0, "start_positions": start,
+                   "duration": duration, "start_timeout": 60.0, "connect_timeout": 30.0},
+        "limits": {"geofence": {"min": [-2, -2, 0], "max": [side * spacing + 2, side * spacing + 2, 2.5]},
+                   "min_separation": 0.2, "link_timeout": 5.0, "mocap_timeout": 0.5, "mocap_land_timeout": 3.0},
+        "sitl": {"start": {a: [p[0], p[1]] for a, p in shape.items()},
+                 "natnet": {"command_port": base + n, "data_port": base + n + 1, "rate": 120}},
+    }
+    path = out / f"grid_{n}.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def run_one(n: int, duration: float, speed: float) -> dict:
+    from swarm.config import load_scenario
+    from swarm.daemon import FlightDaemon
+
+    tmp = Path(tempfile.mkdtemp(prefix=f"bench_lat_{n}_"))
+    cfg = grid_deployment(n, tmp, duration)
+    sitl = subprocess.Popen([sys.executable, "-m", "swarm", "sitl", str(cfg), "--speed", str(speed), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=ROOT)
+    try:
+        while not sitl.stdout.readline().startswith("sitl: running"):
+            pass
+        d = FlightDaemon(load_scenario(cfg), tmp / "run", status=False)
+        summary = d.run()
+        lat = np.array(d.latencies)
+        tot = np.array(getattr(d, "latencies_udp", []) or [np.nan])
+        cpu = np.array(d.cpu) * 1e3
+    finally:
+        sitl.send_signal(signal.SIGINT)
+        sitl.wait(timeout=20)
+    return dict(n=n, status=summary["status"], frames=int(lat.size),
+                p50=float(np.percentile(lat, 50)), p99=float(np.percentile(lat, 99)),
+                udp_p50=float(np.nanpercentile(tot, 50)) if np.isfinite(tot).any() else None,
+                udp_p99=float(np.nanpercentile(tot, 99)) if np.isfinite(tot).any() else None,
+                cpu_ms=float(cpu.mean()), rate=summary["clock_rate"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[4, 20, 100])
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--speed", type=float, default=1.0)
+    a = ap.parse_args()
+    print(f"{'vehicles':>8} {'frames':>7} {'p50 ms':>8} {'p99 ms':>8} {'UDP p50':>8} {'UDP p99':>8} {'CPU ms/frame':>13}  status")
+    for n in a.sizes:
+        r = run_one(n, a.duration, a.speed)
+        fmt = lambda x: f"{x:8.3f}" if x is not None else "       -"  # noqa: E731
+        print(f"{r['n']:>8} {r['frames']:>7} {fmt(r['p50'])} {fmt(r['p99'])} {fmt(r['udp_p50'])} {fmt(r['udp_p99'])} "
+              f"{r['cpu_ms']:13.3f}  {r['status']} (SITL at {r['rate']:.2f}x)", flush=True)
+
+
+if __name__ == "__main__":
+    main()
