@@ -108,11 +108,13 @@ class FlightDaemon:
         self.vel = np.zeros((n, 3))
         self._vref_t = np.full(n, -math.inf)
         self._vref_p = np.zeros((n, 3))
+        self._body_names = [self.mocap_cfg.bodies[a] for a in self.f.ids]
         self.health = MocapHealth([str(a) for a in self.f.ids], max_speed=self.mocap_cfg.max_speed)
         self.frames = 0
         self._timers: dict[str, float] = {}
         self.controller: FormationController | None = None
-        self.latencies: list[float] = []
+        self.latencies: list[float] = []  # ms from the frame's receipt in this process to the last setpoint sent
+        self.latencies_udp: list[float] = []  # ms from the mocap client's UDP receipt (adds the client-process hop)
         self.cpu: list[float] = []
         self.err_t: list[float] = []
         self.err_norm: list[float] = []
@@ -124,6 +126,7 @@ class FlightDaemon:
         self._last_frame_wall = None
         self.u_last = np.zeros((len(self.f.followers), 3))
         self.summary: dict[str, Any] = {}
+        self._boot_t: dict[str, float] = {}  # run time of each vehicle's boot (from SYSTEM_TIME.time_boot_ms)
 
     # ================================================================== entry point
     def run(self) -> dict[str, Any]:
@@ -210,6 +213,7 @@ class FlightDaemon:
                 for fr in self._src.poll():
                     self._on_frame(fr)
             self._periodic()
+            self.rec.tlog.flush()
             if self.interrupts == 1 and not self.landing:
                 raise Abort("Ctrl-C: land all")
             if time.monotonic() >= deadline:
@@ -218,7 +222,12 @@ class FlightDaemon:
     def _on_message(self, link: VehicleLink, msg) -> None:
         kind = msg.get_type()
         if kind == "SYSTEM_TIME":
-            self.clock.sample(msg.time_unix_usec * 1e-6, time.monotonic())
+            wall = time.monotonic()
+            self.clock.sample(msg.time_unix_usec * 1e-6, wall)
+            if self.clock.ready:  # the vehicle's boot in the run clock (aligns its own logs, time_boot_ms, with the run)
+                boot = self.clock.at(wall) - msg.time_boot_ms * 1e-3
+                prev = self._boot_t.get(link.name)
+                self._boot_t[link.name] = boot if prev is None or abs(boot - prev) > 1.0 else min(prev, boot)
         elif kind == "COMMAND_ACK":
             self.rec.event(None, "ack", vehicle=link.name, command=int(msg.command), result=int(msg.result))
         elif kind == "STATUSTEXT":
@@ -233,33 +242,36 @@ class FlightDaemon:
             link._last_mode = mode
 
     def _on_frame(self, fr) -> None:
-        t0 = time.perf_counter()
-        c0 = time.process_time()
+        """One mocap frame: update the poses; in the formation phase run the law and send setpoints
+        first, record afterwards (the latency is to the last setpoint datagram)."""
+        t_arrival = getattr(fr, "received", None) or time.perf_counter()
+        c0 = time.thread_time()
         t = self.clock.at(fr.t) if self.clock.ready else 0.0
         n = self.f.n
         pos = np.full((n, 3), np.nan)
         quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
         valid = np.zeros(n, dtype=bool)
-        for k, a in enumerate(self.f.ids):
-            bp = fr.bodies.get(self.mocap_cfg.bodies[a])
+        get = fr.bodies.get
+        for k, name in enumerate(self._body_names):
+            bp = get(name)
             if bp is not None and bp.valid:
                 pos[k], quat[k], valid[k] = bp.position, bp.quaternion, True
-        self.rec.mocap(t, fr.t, pos, quat, valid)
         ok = self.health.check(t, pos, quat, valid) if self.clock.ready else valid
-        for k in np.flatnonzero(ok):
-            self.pos[k], self.quat[k], self.seen[k] = pos[k], quat[k], t
-            span = t - self._vref_t[k]  # velocity over >= 50 ms, so frame-time jitter does not make spikes
-            if span >= 0.05:
-                if span < 0.5:
-                    self.vel[k] = (pos[k] - self._vref_p[k]) / span
-                self._vref_t[k], self._vref_p[k] = t, pos[k]
+        self.pos[ok], self.quat[ok], self.seen[ok] = pos[ok], quat[ok], t
+        span = t - self._vref_t  # velocity over >= 50 ms, so frame-time jitter does not make spikes
+        upd = ok & (span >= 0.05)
+        good = upd & (span < 0.5)
+        self.vel[good] = (pos[good] - self._vref_p[good]) / span[good, None]
+        self._vref_t[upd], self._vref_p[upd] = t, pos[upd]
         self.frames += 1
         self._last_frame_wall = time.monotonic()
         if self.phase == "formation":
-            self._formation_step(t, t0)
-            self.cpu.append(time.process_time() - c0)
+            self._formation_step(t, t_arrival, fr.t)
         elif self.phase == "goto_start":
             self._goto_step(t)
+        self.rec.mocap(t, fr.t, pos, quat, valid)
+        if self.phase == "formation":
+            self.cpu.append(time.thread_time() - c0)
 
     def _periodic(self) -> None:
         # the GCS heartbeat: 1 Hz of the run clock (5 Hz of wall time until the SITL's clock is known)
@@ -338,7 +350,8 @@ class FlightDaemon:
                 raise UserError("no SYSTEM_TIME from the vehicles: flight.clock 'sim' needs the SITL's time "
                                 "(use clock: wall on hardware)")
             self._pump(0.05)
-        self._event("phase", "connected", clock=self.clock.kind, rate=round(self.clock.rate, 3))
+        self._event("phase", "connected", clock=self.clock.kind, rate=round(self.clock.rate, 3),
+                    vehicle_boot_t={a: round(b, 4) for a, b in self._boot_t.items()})
 
     def _preflight(self) -> None:
         self.phase = "preflight"
@@ -586,6 +599,9 @@ class FlightDaemon:
 
     def _formation(self) -> None:
         self.controller = self._make_controller(self.local_frames)
+        self._Ms = np.stack([v.M for v in self.vehicles])  # world -> each vehicle's NED frame
+        self._F = np.asarray(self.f.followers, dtype=np.int64)
+        self._L = np.asarray(self.f.leaders, dtype=np.int64)
         g = self.controller.gains
         self.rec.write_law({"gains": {"kp": g.kp, "ke": g.ke, "alpha": g.alpha, "v_max": g.v_max},
                             "local_frames": {a: self.local_frames[k].tolist() for k, a in enumerate(self.f.ids)}})
@@ -609,7 +625,7 @@ class FlightDaemon:
                                                "heading_offset_deg": math.degrees(v.h)} for v in self.vehicles})
         self._formation()
 
-    def _formation_step(self, t_run: float, t_arrival: float) -> None:
+    def _formation_step(self, t_run: float, t_arrival: float, t_udp: float | None = None) -> None:
         if self._formation_t0 is None:
             self._formation_t0 = t_run
         t = t_run - self._formation_t0
@@ -618,47 +634,62 @@ class FlightDaemon:
             return  # a frame out of order or duplicated: the law needs time to advance
         self._law_t_prev = t
         f = self.f
-        n_f = len(f.followers)
-        freeze = np.array([self.vehicles[i].braking for i in f.followers], dtype=bool)
+        braking = np.fromiter((v.braking for v in self.vehicles), bool, f.n)
+        freeze = braking[self._F]
         try:
             u = self.controller.step(self.pos, dt, freeze)
         except GeometryFault as e:
             raise Abort(f"geometry fault: {e}", brake=True) from None
         if not np.all(np.isfinite(u)):
             raise Abort("non-finite command from the law", brake=True)
-        self.rec.law_row(t, dt, self.pos, freeze, u)
         alt = self.fc.altitude or self.fc.takeoff_height
         v_plan = self.s.leader_velocity(t)
         step = min(dt, 0.1)
         self._leader_p += v_plan * dt  # the leaders' planned positions (eq. 29's common velocity)
-        for r, i in enumerate(f.followers):
-            v = self.vehicles[i]
-            if v.braking:
-                continue
-            cmd = u[r].copy()
-            if f.dimension == 2:  # separate vertical loop (the law is planar): NED z is down
-                cmd[2] = -self.fc.altitude_gain * (alt - self.pos[i, 2])
-            v_world = v.M.T @ cmd
-            self._send_world_velocity(v, v_world)
-        for i in f.leaders:
-            v = self.vehicles[i]
-            if v.braking:
-                continue
-            target = self._leader_p[i].copy()
-            if f.dimension == 2:
-                target[2] = alt
-            self._send_world_velocity(v, self._track(i, target, v_plan, step, self.fc.leader_gain))
+        # world velocities of every vehicle, stacked: followers from the law (their NED frames),
+        # leaders from PI tracking of their plan on mocap
+        vw = np.empty((f.n, 3))
+        cmd = u.copy()
+        if f.dimension == 2:  # separate vertical loop (the law is planar): NED z is down
+            cmd[:, 2] = -self.fc.altitude_gain * (alt - self.pos[self._F, 2])
+        vw[self._F] = np.einsum("kji,kj->ki", self._Ms[self._F], cmd)  # M^T cmd
+        L = self._L
+        target = self._leader_p[L].copy()
+        if f.dimension == 2:
+            target[:, 2] = alt
+        e = target - self.pos[L]
+        self._integ[L] = np.clip(self._integ[L] + e * step, -0.5, 0.5)
+        g = self.fc.leader_gain
+        vw[L] = v_plan + g * e + 0.5 * g * g * self._integ[L]
+        h = np.hypot(vw[:, 0], vw[:, 1])
+        scale = np.minimum(1.0, self.lim.max_horizontal_speed / np.maximum(h, 1e-12))
+        vw[:, :2] *= scale[:, None]
+        np.clip(vw[:, 2], -self.lim.max_vertical_speed, self.lim.max_vertical_speed, out=vw[:, 2])
+        vn = np.einsum("kij,kj->ki", self._Ms, vw)
+        if not self.dry_run:
+            for v in self.vehicles:
+                if not v.braking:
+                    v.link.velocity_ned(int(v.link.state.time_boot_ms or 0), vn[v.k], v.yaw_hold)
         latency = (time.perf_counter() - t_arrival) * 1e3
         self.latencies.append(latency)
+        if t_udp is not None:
+            self.latencies_udp.append((time.monotonic() - t_udp) * 1e3)
+        for v in self.vehicles:
+            if not v.braking:
+                v.last_sp = vn[v.k]
+        # recording (after the setpoints are out)
+        self.rec.law_row(t, dt, self.pos, freeze, u)
         err = f_of_positions(self.pos, f.edges, f.rho) - f.f_star
         self.err_t.append(t)
         self.err_norm.append(float(np.linalg.norm(err)))
         self.u_last = u
+        speeds = np.linalg.norm(self.vel, axis=1)
         for v in self.vehicles:
-            v.max_speed = max(v.max_speed, float(np.linalg.norm(self.vel[v.k])))
+            if speeds[v.k] > v.max_speed:
+                v.max_speed = float(speeds[v.k])
         sp = np.array([v.last_sp for v in self.vehicles])
-        self.rec.timeseries_row(t, self.pos, err, self.controller.w_hat, u, sp,
-                                np.array([v.braking for v in self.vehicles]), latency)
+        self.rec.timeseries_row(t, self.pos, err, self.controller.w_hat, u, sp, braking, latency)
+        self.rec.tlog.flush()
 
     # ------------------------------------------------------------------ failsafes
     def _check_failsafes(self, now: float) -> None:

@@ -36,7 +36,7 @@ class TlogWriter:
 
     def __init__(self, path: Path):
         self.path = Path(path)
-        self._f = open(self.path, "ab", buffering=0)
+        self._f = open(self.path, "ab", buffering=1 << 16)  # flushed by flush() once per loop pass / frame
         self._lock = threading.Lock()
         self.count = 0
 
@@ -46,6 +46,12 @@ class TlogWriter:
             if self._f is not None:
                 self._f.write(struct.pack(">Q", usec) + bytes(buf))
                 self.count += 1
+
+    def flush(self) -> None:
+        with self._lock:
+            if self._f is not None and self.count != getattr(self, "_flushed", -1):
+                self._f.flush()
+                self._flushed = self.count
 
     def close(self) -> None:
         with self._lock:
