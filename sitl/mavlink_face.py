@@ -53,6 +53,7 @@ EARTH_RADIUS = 6378137.0
 MAX_DATAGRAM = 8192  # bytes parsed per datagram (a MAVLink frame is at most 280 bytes)
 LAND_DETECT_S = 1.0  # ArduCopter LAND_DETECTOR_TRIGGER_SEC
 MAX_SANE_VEL = 1000.0  # m/s: GCS_MAVLINK_Copter::sane_vel_or_acc_vector
+MAX_FIX = 1e4  # m: a vision / mocap position fix farther than this from the local origin is not fused
 
 # type_mask bits (POSITION_TARGET_TYPEMASK)
 POS_IGNORE, VEL_IGNORE, ACC_IGNORE = 0b111, 0b111 << 3, 0b111 << 6
@@ -148,6 +149,14 @@ def _check_signature(mav, msgbuf, src_system: int, src_component: int) -> bool:
     return True
 
 
+def _int(x: float, lo: int, hi: int) -> int:
+    """``x`` rounded and clamped into an integer field's range (NaN -> 0): telemetry never fails to pack."""
+    return int(min(max(round(x), lo), hi)) if math.isfinite(x) else 0
+
+
+I16, I32 = (-(1 << 15), (1 << 15) - 1), (-(1 << 31), (1 << 31) - 1)
+
+
 def _finite(*xs) -> bool:
     return all(isinstance(x, (int, float)) and math.isfinite(x) for x in xs)
 
@@ -183,7 +192,8 @@ class MavlinkVehicle:
         self.m_ned = fr.world_to_ned(spec.heading_offset)[0]  # world -> local NED
         self.origin = np.asarray(spec.start, float).copy()
         self.stats = dict(rx=0, tx=0, bad=0, rejected_signature=0, ignored_other_sysid=0, dropped_in=0,
-                          dropped_out=0, oversize=0)
+                          dropped_out=0, oversize=0, errors=0, rejected_fix=0)
+        self.last_error: str | None = None
         self._in_queue: list[tuple[float, bytes, tuple[str, int]]] = []
         self._out_queue: list[_Out] = []
         self.events: list[tuple[float, str]] = []
@@ -251,7 +261,7 @@ class MavlinkVehicle:
     def receive(self, data: bytes, addr: tuple[str, int], t: float) -> None:
         """A datagram arrived on the socket (wall time now, simulated time ``t``)."""
         link = self.spec.link
-        if link.loss > 0 and self.rng.random() < link.loss:
+        if link.down(t) or (link.loss > 0 and self.rng.random() < link.loss):
             self.stats["dropped_in"] += 1
             return
         if link.latency > 0:
@@ -283,8 +293,13 @@ class MavlinkVehicle:
         for msg in msgs:
             try:
                 self._dispatch(msg, addr, t)
-            except Exception:  # noqa: BLE001 - a bad field value (NaN, out of range) is dropped, counted
-                self.stats["bad"] += 1
+            except Exception as exc:  # noqa: BLE001 - a value a handler could not use is dropped, counted
+                self._error(msg, exc)
+
+    def _error(self, msg, exc: Exception) -> None:
+        """A handler (or an encoder) raised: never fatal; counted in ``stats["errors"]``, the last one kept."""
+        self.stats["errors"] += 1
+        self.last_error = f"{msg.get_type()}: {type(exc).__name__}: {exc}"
 
     def _send(self, msg) -> None:
         if self.sw.t < self.rebooting_until:
@@ -293,8 +308,8 @@ class MavlinkVehicle:
             self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp())
         try:
             buf = msg.pack(self.mav)
-        except Exception:  # noqa: BLE001
-            self.stats["bad"] += 1
+        except Exception as exc:  # noqa: BLE001
+            self._error(msg, exc)
             return
         self.mav.seq = (self.mav.seq + 1) % 256
         self.mav.total_packets_sent += 1
@@ -306,7 +321,7 @@ class MavlinkVehicle:
         self.sw.record_out(self, buf)
 
     def _transmit(self, buf: bytes) -> None:
-        if self.spec.link.loss > 0 and self.rng.random() < self.spec.link.loss:
+        if self.spec.link.down(self.sw.t) or (self.spec.link.loss > 0 and self.rng.random() < self.spec.link.loss):
             self.stats["dropped_out"] += 1
             return
         dests = [self.peer] if self.peer is not None else []
@@ -384,8 +399,8 @@ class MavlinkVehicle:
     def _run_command(self, msg, p: list[float], frame: int | None, t: float) -> None:
         try:
             result = self._command(msg.command, p, t, frame)
-        except Exception:  # noqa: BLE001 - a value the handler could not use: refuse, do not go silent
-            self.stats["bad"] += 1
+        except Exception as exc:  # noqa: BLE001 - a value the handler could not use: refuse, do not go silent
+            self._error(msg, exc)
             result = FAILED
         self._ack(msg.command, result, msg)
 
@@ -547,8 +562,12 @@ class MavlinkVehicle:
         self._fuse(np.array([msg.x, msg.y, msg.z]), t)
 
     def _fuse(self, p_ned: np.ndarray, t: float) -> None:
-        if self.sw.spec.fuse_vision and np.all(np.isfinite(p_ned)):
-            self.bank.feed_position_fix(self.i, self.origin + self.m_ned.T @ p_ned, t)
+        if not self.sw.spec.fuse_vision:
+            return
+        if not (np.all(np.isfinite(p_ned)) and np.all(np.abs(p_ned) < MAX_FIX)):
+            self.stats["rejected_fix"] += 1  # NaN or absurd: not a position (no innovation gate otherwise)
+            return
+        self.bank.feed_position_fix(self.i, self.origin + self.m_ned.T @ p_ned, t)
 
     # --- setpoints
     def _on_set_position_target_local_ned(self, msg, t: float) -> None:
@@ -942,7 +961,7 @@ class MavlinkVehicle:
         lat = lat_s + math.degrees(p_ned[0] / EARTH_RADIUS)
         lon = lon_s + math.degrees(p_ned[1] / (EARTH_RADIUS * math.cos(math.radians(lat_s))))
         alt = alt0 + start[2] - p_ned[2]
-        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0))
+        return _int(lat * 1e7, -900_000_000, 900_000_000), _int(lon * 1e7, *I32), _int(alt * 1000.0, *I32)
 
 
 def _pname(pid) -> str:
@@ -1009,8 +1028,9 @@ def _global_position_int(v: MavlinkVehicle, t: float):
     lat, lon, alt = v.geodetic(p)
     home_d = 0.0 if v.home is None else float((v.m_ned @ (v.home - v.origin))[2])
     hdg = int(round(math.degrees(v.sw.euler_ned[v.i, 2]) % 360.0 * 100)) % 36000
-    return v.mav.global_position_int_encode(v.time_boot_ms(t), lat, lon, alt, int(round((home_d - p[2]) * 1000)),
-                                            int(vel[0] * 100), int(vel[1] * 100), int(vel[2] * 100), hdg)
+    return v.mav.global_position_int_encode(v.time_boot_ms(t), lat, lon, alt, _int((home_d - p[2]) * 1000, *I32),
+                                            _int(vel[0] * 100, *I16), _int(vel[1] * 100, *I16),
+                                            _int(vel[2] * 100, *I16), hdg)
 
 
 def _gps_raw_int(v: MavlinkVehicle, t: float):
@@ -1019,8 +1039,8 @@ def _gps_raw_int(v: MavlinkVehicle, t: float):
     p, vel = v.local_ned()
     lat, lon, alt = v.geodetic(p)
     cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) % 360.0 * 100)) % 36000
-    return v.mav.gps_raw_int_encode(int(t * 1e6), 3, lat, lon, alt, 80, 120, int(math.hypot(vel[0], vel[1]) * 100),
-                                    cog, 16)
+    return v.mav.gps_raw_int_encode(int(t * 1e6), 3, lat, lon, alt, 80, 120,
+                                    _int(math.hypot(vel[0], vel[1]) * 100, 0, 65534), cog, 16)
 
 
 def _vfr_hud(v: MavlinkVehicle, t: float):

@@ -5,17 +5,20 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import select
 import time
 
 import numpy as np
-from pymavlink import mavutil
-from pymavlink.dialects.v20 import ardupilotmega as M
 
-from conftest import free_port
+os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil speaks MAVLink 1 until it hears a v2 frame otherwise
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402
 
-from sitl.runner import SitlSwarm
-from sitl.spec import SitlSpec, VehicleSpec
+from conftest import free_port  # noqa: E402
+
+from sitl.runner import SitlSwarm  # noqa: E402
+from sitl.spec import SitlSpec, VehicleSpec  # noqa: E402
 
 GUIDED, LAND, STABILIZE, LOITER, ALT_HOLD, RTL, BRAKE = 4, 9, 0, 5, 2, 6, 17
 ACCEPTED, DENIED, UNSUPPORTED, FAILED = 0, 2, 3, 4
@@ -70,10 +73,13 @@ class Gcs:
                                                source_component=compid, dialect="ardupilotmega")
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True)
-        self.mav = self.conn.mav
         self.log: list[tuple[float, object]] = []
         self.hb_period: float | None = None  # simulated s between our heartbeats while pumping
         self._next_hb = -1.0
+
+    @property
+    def mav(self):
+        return self.conn.mav
 
     def close(self) -> None:
         self.conn.close()
