@@ -18,6 +18,10 @@ class LinkFaults:
 
     loss: float = 0.0  # probability that a datagram is dropped
     latency: float = 0.0  # one-way delay, s
+    outage: tuple[float, float] | None = None  # (from, to) simulated s: every datagram dropped, both ways
+
+    def down(self, t: float) -> bool:
+        return self.outage is not None and self.outage[0] <= t < self.outage[1]
 
 
 @dataclass(frozen=True)
