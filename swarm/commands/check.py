@@ -1,20 +1,65 @@
-"""`swarm check SCENARIO`: validate a scenario and report its rigidity (Lemmas 1 and 3)."""
+"""`swarm check FILE`: validate a scenario or deployment offline and report its rigidity (Lemmas 1
+and 3), its vehicles, endpoints and limits. Every problem found is one line; exit 2 if any."""
 
 from __future__ import annotations
 
-from swarm.config import load_scenario
+import sys
+
+from swarm.config import _SECTIONS, Ctx, _load_yaml, load_scenario, parse_control, parse_formation
+from swarm.errors import ConfigError
 from swarm.formation import rigidity_report
 
 NAME = "check"
 ORDER = 10
-HELP = "validate a scenario file and print its rigidity report"
+HELP = "validate a scenario or deployment file (one line per problem) and print its rigidity report"
 
 
 def add_arguments(p):
-    p.add_argument("scenario", help="scenario YAML file")
+    p.add_argument("scenario", help="scenario or deployment YAML file")
+
+
+def problems_of(path: str) -> list[str]:
+    """Every independent problem of a file: the loader stops at the first one, so each section is
+    also checked on its own (sections that depend on a broken one are skipped)."""
+    try:
+        load_scenario(path)
+        return []
+    except ConfigError as e:
+        first = str(e)
+    found = [first]
+    try:
+        raw = _load_yaml(__import__("pathlib").Path(path))
+    except ConfigError:
+        return found
+    if not isinstance(raw, dict):
+        return found
+    top = {str(k): v for k, v in raw.items()}
+    ctx = Ctx(path)
+    checks = []
+    if "formation" in top:
+        checks.append(lambda: parse_formation(ctx, top["formation"]))
+    if "control" in top:
+        checks.append(lambda: parse_control(ctx, top["control"]))
+    for key, parser in _SECTIONS.items():
+        if key in top:
+            checks.append(lambda key=key, parser=parser: parser(top[key], ctx, top))
+    for check in checks:
+        try:
+            check()
+        except ConfigError as e:
+            if str(e) not in found:
+                found.append(str(e))
+        except Exception:  # noqa: BLE001 - a section that depends on a broken one
+            pass
+    return found
 
 
 def run(args) -> int:
+    probs = problems_of(args.scenario)
+    if probs:
+        for p in probs:
+            print(f"swarm check: error: {p}", file=sys.stderr)
+        return 2
     s = load_scenario(args.scenario)
     f = s.formation
     rep = rigidity_report(f)
@@ -30,4 +75,16 @@ def run(args) -> int:
     kind = "rod height h_c" if f.dimension == 2 else "ball radius r_c"
     print(f"  rho ({kind}) = {f.rho:g} m")
     print(f"  desired elevation angles: min {rep.theta_min_deg:.3f} deg, max {rep.theta_max_deg:.3f} deg")
+    sec = s.sections
+    if "vehicles" in sec:
+        for a, v in sec["vehicles"].items():
+            print(f"  vehicle {a}: sysid {v.sysid}, {v.mavlink}, rigid body {v.rigid_body}")
+    if "mocap" in sec and sec["mocap"].type:
+        print(f"  mocap: {sec['mocap'].type} {sec['mocap'].options.get('hostname', '')}".rstrip())
+    if "limits" in sec:
+        lim = sec["limits"]
+        print(f"  limits: {lim.max_horizontal_speed:g} m/s horizontal, {lim.max_vertical_speed:g} m/s vertical, "
+              f"geofence {lim.geofence_min.tolist()} .. {lim.geofence_max.tolist()}, separation >= {lim.min_separation:g} m")
+    if "signing" in sec:
+        print(f"  signing: key from {next(iter(sec['signing'].redacted().items()))[1]}")
     return 0

@@ -1,0 +1,68 @@
+"""`swarm check` on deployment files: every independent problem is one line, exit 2; the shipped
+SITL and hardware deployments validate."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BAD = """name: bad
+formation: {dimension: 2, rho: 0.15, agents: [1, 2, 3], leaders: [1, 2], edges: complete,
+            desired: {shape: {1: [0, 0], 2: [1, 0], 3: [0.5, 0.8]}}}
+control: {kp: 0.2, ke: 0.1, alpha: 0.5}
+vehicles:
+  1: {sysid: 1, mavlink: "udpout:127.0.0.1:99999", rigid_body: cf1}
+  2: {sysid: 2, mavlink: "udpout:127.0.0.1:14561", rigid_body: cf2}
+  3: {sysid: 3, mavlink: "udpout:127.0.0.1:14562", rigid_body: cf3}
+limits: {max_horizontal_speed: -1}
+flight: {clock: moon}
+"""
+
+
+def check(path: Path, env=None):
+    return subprocess.run([sys.executable, "-m", "swarm", "check", str(path)], capture_output=True, text=True,
+                          cwd=ROOT, env=env)
+
+
+def test_every_independent_problem_is_one_line(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text(BAD)
+    r = check(p)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 3, lines
+    assert any("vehicles.1.mavlink: port 99999 out of range" in x for x in lines)
+    assert any("flight.clock" in x and "'moon'" in x for x in lines)
+    assert any("limits.max_horizontal_speed: must be > 0" in x for x in lines)
+    assert "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("change, where", [
+    ("  2: {sysid: 1, mavlink: \"udpout:127.0.0.1:14561\", rigid_body: cf2}", "sysid 1 is also used by vehicle 1"),
+    ("  2: {sysid: 2, mavlink: \"udpout:127.0.0.1:14561\", rigid_body: cf1}", "rigid_body cf1 is also used"),
+    ("  2: {sysid: 2, mavlink: \"udp-out:127.0.0.1:14561\", rigid_body: cf2}", "is not a pymavlink endpoint"),
+    ("  4: {sysid: 4, mavlink: \"udpout:127.0.0.1:14563\", rigid_body: cf4}", "unknown agent 4"),
+])
+def test_vehicle_section_errors(tmp_path, change, where):
+    good = BAD.replace("99999", "14560").replace("limits: {max_horizontal_speed: -1}\n", "").replace(
+        "flight: {clock: moon}\n", "")
+    lines = [x for x in good.splitlines() if x.startswith("  " + change.strip()[0] + ":")]
+    text = good.replace(lines[0], change) if lines else good + change + "\n"
+    p = tmp_path / "v.yaml"
+    p.write_text(text)
+    r = check(p)
+    assert r.returncode == 2 and where in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("name", ["sitl/experiment_triangle_2d", "sitl/fig3_tetrahedron_3d", "sitl/fig4_hexagon_2d",
+                                  "hardware/optitrack_lab_wifi"])
+def test_shipped_deployments_validate(name):
+    import os
+
+    r = check(ROOT / "configs" / f"{name}.yaml", env=dict(os.environ, FTISS_MAVLINK_KEY="x"))
+    assert r.returncode == 0, r.stderr
+    assert "infinitesimally elevation-angle rigid" in r.stdout and "vehicle 1: sysid 1" in r.stdout
