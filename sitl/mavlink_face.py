@@ -338,8 +338,8 @@ class MavlinkVehicle:
             try:
                 self.sock.sendto(buf, addr)
                 self.stats["tx"] += 1
-            except OSError:
-                pass  # nobody listening (ICMP unreachable): keep flying
+            except (OSError, OverflowError):
+                pass  # nobody listening (ICMP unreachable), or an impossible address: keep flying
 
     def flush_queues(self, t: float) -> None:
         if self._in_queue:

@@ -94,6 +94,12 @@ class SitlSwarm:
                               ) from None
         self._truth_file = None
         self._truth = None
+        if spec.truth_path:
+            try:  # open now: an unwritable path is an error of the constructor, not of the running loop
+                self._open_truth()
+            except OSError as exc:
+                self.close()
+                raise OSError(f"cannot write the truth CSV {spec.truth_path}: {exc.strerror or exc}") from None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.wall_start = None
@@ -188,7 +194,7 @@ class SitlSwarm:
         """Run until ``duration`` simulated seconds have passed (None: until stop())."""
         dt_phys = self.bank.dt
         t_end = None if duration is None else self.t + duration
-        if self.spec.truth_path:
+        if self.spec.truth_path and self._truth_file is None:
             self._open_truth()
         next_tick = self.t
         mocap_dt = 1.0 / self.spec.natnet.rate_hz if self.natnet is not None else math.inf

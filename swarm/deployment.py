@@ -57,21 +57,24 @@ class SigningConfig:
 
     key_env: str | None
     key_file: Path | None
+    source: str = ""  # the config file, for error messages
 
     def key(self) -> bytes:
         from sitl.mavlink_face import signing_key_from_text
 
+        where = f"{self.source}: " if self.source else ""
         if self.key_env is not None:
             text = os.environ.get(self.key_env)
             if not text:
-                raise ConfigError(f"signing.key_env: environment variable {self.key_env} is not set")
+                raise ConfigError(f"{where}signing.key_env: environment variable {self.key_env} is not set")
         else:
             try:
                 text = self.key_file.read_text()
-            except OSError as exc:
-                raise ConfigError(f"signing.key_file: cannot read {self.key_file}: {exc.strerror}") from None
+            except (OSError, UnicodeDecodeError) as exc:
+                why = getattr(exc, "strerror", None) or "not a text file"
+                raise ConfigError(f"{where}signing.key_file: cannot read {self.key_file}: {why}") from None
         if not text.strip():
-            raise ConfigError("signing: the key is empty")
+            raise ConfigError(f"{where}signing: the key is empty")
         return signing_key_from_text(text)
 
     def redacted(self) -> dict[str, str]:
@@ -161,13 +164,13 @@ def parse_signing(obj: Any, ctx: Ctx, top: dict[str, Any]) -> SigningConfig:
     if "key_env" in d:
         if not isinstance(d["key_env"], str) or not re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", d["key_env"]):
             raise ctx.fail("signing.key_env", f"expected an environment variable name, got {d['key_env']!r}")
-        return SigningConfig(d["key_env"], None)
+        return SigningConfig(d["key_env"], None, ctx.path)
     if not isinstance(d["key_file"], str):
         raise ctx.fail("signing.key_file", f"expected a path, got {d['key_file']!r}")
     p = Path(d["key_file"]).expanduser()
     if not p.is_absolute():
         p = Path(ctx.path).parent / p
-    return SigningConfig(None, p)
+    return SigningConfig(None, p, ctx.path)
 
 
 # --- sitl ---------------------------------------------------------------------------------------
@@ -425,8 +428,9 @@ def build_sitl_spec(ctx: Ctx, obj: Any, vehicles: dict[str, VehicleLink], top: d
     if d.get("gcs_stream") is not None:
         g = d["gcs_stream"]
         m = re.match(r"^(?:udp:|udpout:)?([A-Za-z0-9_.\-]+):(\d{1,5})$", str(g))
-        if not m:
-            raise ctx.fail("sitl.gcs_stream", f"expected HOST:PORT (e.g. 127.0.0.1:14550), got {g!r}")
+        if not m or not 1 <= int(m.group(2)) <= 65535:
+            raise ctx.fail("sitl.gcs_stream", f"expected HOST:PORT with a port in 1..65535 (e.g. 127.0.0.1:14550), "
+                                              f"got {g!r}")
         kw["gcs_stream"] = (m.group(1), int(m.group(2)))
     links: dict[str, Any] = {a: LinkFaults() for a in ids}
     reboots: dict[str, list[float]] = {a: [] for a in ids}
