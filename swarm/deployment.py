@@ -438,18 +438,24 @@ def build_sitl_spec(ctx: Ctx, obj: Any, vehicles: dict[str, VehicleLink], top: d
         fd = check_keys(ctx, "sitl.faults", d["faults"], set(), {"links", "reboot"})
 
         def link(where, x):
-            ld = check_keys(ctx, where, x, set(), {"loss", "latency"})
+            ld = check_keys(ctx, where, x, set(), {"loss", "latency", "outage"})
             loss = as_float(ctx, f"{where}.loss", ld.get("loss", 0.0))
             lat = as_float(ctx, f"{where}.latency", ld.get("latency", 0.0))
             if not 0 <= loss <= 1:
                 raise ctx.fail(f"{where}.loss", "a probability in [0, 1]")
             if lat < 0:
                 raise ctx.fail(f"{where}.latency", "must be >= 0")
-            return LinkFaults(loss, lat)
+            outage = None
+            if ld.get("outage") is not None:  # [from, to] simulated s: the link is down in both directions
+                o = as_vector(ctx, f"{where}.outage", ld["outage"], (2,))
+                if not o[1] > o[0] >= 0:
+                    raise ctx.fail(f"{where}.outage", f"[from, to] with 0 <= from < to, got {ld['outage']!r}")
+                outage = (float(o[0]), float(o[1]))
+            return LinkFaults(loss, lat, outage)
 
         if "links" in fd:
             lk = fd["links"]  # {loss, latency} for all links, or {vehicle id: {loss, latency}}
-            if isinstance(lk, dict) and set(map(str, lk)) <= {"loss", "latency"}:
+            if isinstance(lk, dict) and set(map(str, lk)) <= {"loss", "latency", "outage"}:
                 lk = link("sitl.faults.links", lk)
                 links = {a: lk for a in ids}
             else:
