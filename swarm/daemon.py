@@ -62,10 +62,13 @@ class Vehicle:
     origin: np.ndarray | None = None  # world position of the vehicle's LOCAL_NED origin
     M: np.ndarray = field(default_factory=lambda: np.eye(3))
     braking: bool = False
-    hold_ned: np.ndarray | None = None
+    hold_ned: np.ndarray | None = None  # braking on the vehicle's own position estimate (its mocap is lost)
+    hold_world: np.ndarray | None = None  # braking on mocap (world target), while its own pose is fresh
     last_sp: np.ndarray = field(default_factory=lambda: np.zeros(3))
     max_speed: float = 0.0
     heading_warned: float = -1e9
+    relay_M: np.ndarray | None = None  # world -> NED fixed at pre-flight, with ``origin`` (relay_mocap)
+    relay_h: float = 0.0
 
 
 class FlightDaemon:
@@ -126,55 +129,73 @@ class FlightDaemon:
         self._last_frame_wall = None
         self.u_last = np.zeros((len(self.f.followers), 3))
         self.summary: dict[str, Any] = {}
+        self._estop_reason: str | None = None  # set by the second Ctrl-C
+        self._brake_t: float | None = None  # last hold update of the brake before landing
         self._boot_t: dict[str, float] = {}  # run time of each vehicle's boot (from SYSTEM_TIME.time_boot_ms)
 
     # ================================================================== entry point
     def run(self) -> dict[str, Any]:
         old = signal.getsignal(signal.SIGINT)
         signal.signal(signal.SIGINT, self._on_sigint)
-        status = "ok"
+        self.status = "ok"
         try:
             try:
-                self._connect()
-                self._preflight()
-                if self.dry_run:
-                    self._dry_run_formation()
-                else:
-                    self._takeoff()
-                    self._hover()
-                    self._fix_frames()
-                    self._goto_start()
-                    self._formation()
-                    self._land_all("end of run")
-            except Abort as a:
-                status = f"aborted: {a.reason}"
-                self.failsafes.append({"t": self.now() if self.clock.ready else None, "phase": self.phase,
-                                       "reason": a.reason})
-                self._event("failsafe", a.reason)
-                if a.estop:
-                    self._estop_all(a.reason)
-                else:
-                    self._land_all(a.reason, exclude=a.exclude, brake=a.brake)
-            except UserError as e:
-                status = f"refused: {e}"
-                self._event("refused", str(e))
-                self._land_all(str(e))
-                raise
-            except BaseException as e:  # a bug, or KeyboardInterrupt outside the pump: land first
-                status = f"error: {type(e).__name__}: {e}"
-                self._event("exception", "".join(traceback.format_exception_only(type(e), e)).strip())
-                self._land_all(f"exception {type(e).__name__}")
+                self._run_phases()
+            except KeyboardInterrupt:
+                if self._estop_reason is not None:  # second Ctrl-C: confirm the stop outside the signal handler
+                    self.status = f"emergency stop ({self._estop_reason})"
+                    self._estop_all(self._estop_reason)
                 raise
         finally:
             signal.signal(signal.SIGINT, old)
-            self._finish(status)
+            self._finish(self.status)
         return self.summary
+
+    def _run_phases(self) -> None:
+        try:
+            self._connect()
+            self._preflight()
+            if self.dry_run:
+                self._dry_run_formation()
+            else:
+                self._takeoff()
+                self._hover()
+                self._fix_frames()
+                self._goto_start()
+                self._formation()
+                self._land_all("end of run")
+        except Abort as a:
+            self.status = f"aborted: {a.reason}"
+            self.failsafes.append({"t": self.now() if self.clock.ready else None, "phase": self.phase,
+                                   "reason": a.reason})
+            self._event("failsafe", a.reason)
+            if a.estop:
+                self._estop_all(a.reason)
+            else:
+                self._land_all(a.reason, exclude=a.exclude, brake=a.brake)
+        except UserError as e:
+            self.status = f"refused: {e}"
+            self._event("refused", str(e))
+            self._land_all(str(e))
+            raise
+        except BaseException as e:  # a bug, or KeyboardInterrupt outside the pump: land first
+            if isinstance(e, KeyboardInterrupt) and self._estop_reason is not None:
+                raise  # the second Ctrl-C: stop the motors, do not land (run() confirms the stop)
+            self.status = f"error: {type(e).__name__}: {e}"
+            self._event("exception", "".join(traceback.format_exception_only(type(e), e)).strip())
+            self._land_all(f"exception {type(e).__name__}")
+            raise
 
     # ================================================================== I/O loop
     def _on_sigint(self, signum, frame) -> None:
+        """First Ctrl-C: land all (the event loop raises Abort).  Second: emergency motor stop now (one
+        force-disarm + flight termination to every vehicle from here, confirmed by run())."""
         self.interrupts += 1
-        if self.interrupts >= 2:
-            self._estop_all("second Ctrl-C")
+        if self.interrupts >= 2 and self._estop_reason is None:
+            self._estop_reason = "second Ctrl-C"
+            for v in self.vehicles:
+                v.link.disarm(force=True)
+                v.link.command(mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 1)
             raise KeyboardInterrupt
 
     def now(self) -> float:
@@ -186,9 +207,12 @@ class FlightDaemon:
             print(f"[{e['t'] if e['t'] is not None else '-':>9}] {kind}: {text}", flush=True)
 
     def _due(self, name: str, period: float) -> bool:
+        """True once per ``period`` wall seconds; the schedule keeps its phase (no drift from the loop's
+        lateness) unless it fell more than a period behind."""
         t = time.monotonic()
-        if t >= self._timers.get(name, 0.0):
-            self._timers[name] = t + period
+        nxt = self._timers.get(name)
+        if nxt is None or t >= nxt:
+            self._timers[name] = nxt + period if nxt is not None and t - nxt < period else t + period
             return True
         return False
 
@@ -224,10 +248,12 @@ class FlightDaemon:
         if kind == "SYSTEM_TIME":
             wall = time.monotonic()
             self.clock.sample(msg.time_unix_usec * 1e-6, wall)
-            if self.clock.ready:  # the vehicle's boot in the run clock (aligns its own logs, time_boot_ms, with the run)
-                boot = self.clock.at(wall) - msg.time_boot_ms * 1e-3
-                prev = self._boot_t.get(link.name)
-                self._boot_t[link.name] = boot if prev is None or abs(boot - prev) > 1.0 else min(prev, boot)
+            # the vehicle's boot in the run clock (aligns its own logs, time_boot_ms, with the run): exact with
+            # the SITL's clock (run t = SYSTEM_TIME's time - the first one), within the link delay on hardware
+            if self.clock.kind == "sim":
+                self._boot_t[link.name] = msg.time_unix_usec * 1e-6 - self.clock.sim0 - msg.time_boot_ms * 1e-3
+            elif self.clock.ready:
+                self._boot_t[link.name] = self.clock.at(wall) - msg.time_boot_ms * 1e-3
         elif kind == "COMMAND_ACK":
             self.rec.event(None, "ack", vehicle=link.name, command=int(msg.command), result=int(msg.result))
         elif kind == "STATUSTEXT":
@@ -269,6 +295,11 @@ class FlightDaemon:
             self._formation_step(t, t_arrival, fr.t)
         elif self.phase == "goto_start":
             self._goto_step(t)
+        elif self.phase == "land" and self._brake_t is not None:  # the brake before landing
+            for v in self.vehicles:
+                if v.braking:
+                    self._send_hold(v, min(max(t - self._brake_t, 0.0), 0.1))
+            self._brake_t = t
         self.rec.mocap(t, fr.t, pos, quat, valid)
         if self.phase == "formation":
             self.cpu.append(time.thread_time() - c0)
@@ -391,6 +422,7 @@ class FlightDaemon:
             if s.local_pos is not None:
                 v.M = ned.world_to_ned(h)
                 v.origin = self.pos[v.k] - v.M.T @ np.asarray(s.local_pos)
+                v.relay_M, v.relay_h = v.M.copy(), h
         if problems:
             raise UserError("pre-flight: " + "; ".join(problems))
         want = {"FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": self.lim.fs_gcs_timeout, "GUID_TIMEOUT": self.lim.guid_timeout,
@@ -540,6 +572,7 @@ class FlightDaemon:
         self._goto_t = t
         for v in self.vehicles:
             if v.braking:
+                self._send_hold(v, dt)
                 continue
             vw = self._track(v.k, self.targets[v.k], np.zeros(3), dt, self.fc.position_gain)
             self._send_world_velocity(v, vw)
@@ -558,36 +591,84 @@ class FlightDaemon:
         if not self.dry_run:
             v.link.velocity_ned(self._boot_ms(v), v_ned, v.yaw_hold)
 
+    def _relay_mocap(self) -> None:
+        """`relay_mocap`: each vehicle's own mocap pose in its own NED frame, as an indoor vehicle's
+        external position estimate (VISION_POSITION_ESTIMATE or ATT_POS_MOCAP)."""
+        now = self.now()
+        usec = int(max(now, 0.0) * 1e6)
+        for v in self.vehicles:
+            if v.origin is None or v.relay_M is None or not now - self.seen[v.k] < self.lim.mocap_timeout:
+                continue
+            p_ned = v.relay_M @ (self.pos[v.k] - v.origin)
+            q_ned, rpy = ned.attitude_ned(self.quat[v.k], v.relay_h)
+            if self.relay.message == "ATT_POS_MOCAP":
+                v.link.att_pos_mocap(usec, q_ned, p_ned)
+            else:
+                v.link.vision_position(usec, p_ned, rpy)
+
     def _boot_ms(self, v: Vehicle) -> int:
         return int(v.link.state.time_boot_ms or 0)
 
     def _resend(self) -> None:
-        """Keep-alive: the last setpoints again (or position holds for braking vehicles)."""
+        """Keep-alive: the last setpoints again (the hold of braking vehicles)."""
         if self.dry_run:
             return
         for v in self.vehicles:
-            if v.braking and v.hold_ned is not None:
-                v.link.position_ned(self._boot_ms(v), v.hold_ned, v.yaw_hold)
+            if v.braking:
+                self._send_hold(v, 0.0)
             else:
                 v.link.velocity_ned(self._boot_ms(v), v.last_sp, v.yaw_hold)
 
+    def _mocap_fresh(self, v: Vehicle) -> bool:
+        return self.now() - self.seen[v.k] < self.lim.mocap_timeout
+
     def _brake(self, v: Vehicle, why: str) -> None:
+        """Stop and hold: on mocap while the vehicle's own pose is fresh (PI on its pose, with its
+        disturbance estimate as feed-forward, so a biased velocity estimate does not make it drift),
+        else on its own position estimate (a LOCAL_NED position target)."""
         if v.braking:
             return
         v.braking = True
-        lp = v.link.state.local_pos
-        v.hold_ned = np.asarray(lp, float) if lp is not None else None
-        self._event("brake", f"{v.agent}: {why}", vehicle=v.agent)
-        if not self.dry_run:
-            if v.hold_ned is not None:
-                v.link.position_ned(self._boot_ms(v), v.hold_ned, v.yaw_hold)
-            else:
-                v.link.velocity_ned(self._boot_ms(v), np.zeros(3), v.yaw_hold)
+        v.hold_world = self.pos[v.k].copy() if self._mocap_fresh(v) else None
+        if v.hold_world is not None and self.f.dimension == 2:
+            v.hold_world[2] = self.fc.altitude or self.fc.takeoff_height
+        v.hold_ned = None
+        self._event("brake", f"{v.agent}: {why}", vehicle=v.agent, on="mocap" if v.hold_world is not None else "onboard")
+        self._send_hold(v, 0.0)
+
+    def _disturbance_world(self, v: Vehicle) -> np.ndarray:
+        """A follower's velocity disturbance in the world from its (frozen) estimate: the law's w_hat
+        converges to Q^T (w - v*), so w = Q w_hat + v*; zero for leaders (their PI integral holds theirs)."""
+        if self.controller is None or v.k not in self.f.followers or self._formation_t0 is None:
+            return np.zeros(3)
+        r = list(self.f.followers).index(v.k)
+        w = v.M.T @ self.controller.w_hat[r] + self.s.leader_velocity(self._law_t_prev or 0.0)
+        if self.f.dimension == 2:
+            w[2] = 0.0
+        return w
+
+    def _send_hold(self, v: Vehicle, dt: float) -> None:
+        if v.hold_world is not None and self._mocap_fresh(v):
+            vw = self._track(v.k, v.hold_world, -self._disturbance_world(v), min(dt, 0.1), self.fc.position_gain)
+            self._send_world_velocity(v, vw)
+            return
+        if v.hold_ned is None:  # its own mocap is gone (or went while holding on it): hold on its own estimate
+            v.hold_world = None
+            lp = v.link.state.local_pos
+            v.hold_ned = np.asarray(lp, float) if lp is not None else None
+        v.last_sp = np.zeros(3)
+        if self.dry_run:
+            return
+        if v.hold_ned is not None:
+            v.link.position_ned(self._boot_ms(v), v.hold_ned, v.yaw_hold)
+        else:
+            v.link.velocity_ned(self._boot_ms(v), np.zeros(3), v.yaw_hold)
 
     def _release(self, v: Vehicle) -> None:
         if v.braking:
             v.braking = False
             v.hold_ned = None
+            v.hold_world = None
             self._event("release", f"{v.agent}: mocap back", vehicle=v.agent)
 
     # ------------------------------------------------------------------ the formation phase
@@ -658,7 +739,8 @@ class FlightDaemon:
         if f.dimension == 2:
             target[:, 2] = alt
         e = target - self.pos[L]
-        self._integ[L] = np.clip(self._integ[L] + e * step, -0.5, 0.5)
+        # no windup: a braking leader's plan-tracking integral holds (its hold integrates its own error)
+        self._integ[L] = np.clip(self._integ[L] + np.where(braking[L][:, None], 0.0, e) * step, -0.5, 0.5)
         g = self.fc.leader_gain
         vw[L] = v_plan + g * e + 0.5 * g * g * self._integ[L]
         h = np.hypot(vw[:, 0], vw[:, 1])
@@ -670,6 +752,10 @@ class FlightDaemon:
             for v in self.vehicles:
                 if not v.braking:
                     v.link.velocity_ned(int(v.link.state.time_boot_ms or 0), vn[v.k], v.yaw_hold)
+        if braking.any():
+            for v in self.vehicles:
+                if v.braking:
+                    self._send_hold(v, step)
         latency = (time.perf_counter() - t_arrival) * 1e3
         self.latencies.append(latency)
         if t_udp is not None:
@@ -751,53 +837,131 @@ class FlightDaemon:
 
     # ------------------------------------------------------------------ landing and stopping
     def _land_all(self, reason: str, exclude: tuple[int, ...] = (), brake: bool = False) -> None:
+        """LAND every armed vehicle (after a 1 s brake if asked) and wait for touchdown and disarm.
+
+        ``exclude``: vehicles the daemon cannot command (link lost) or that are already down; a
+        lost one that is still armed is watched: when its link comes back it is sent LAND too (it
+        should be landing by its own GCS failsafe), and the wait lasts until it reports disarmed or
+        flight.land_timeout passes.  If the event loop itself fails while landing (a bug in the
+        frame path), landing continues on the links alone."""
         if self.dry_run or not self.vehicles:
             return
         self.landing = True
         prev_phase, self.phase = self.phase, "land"
         self._event("phase", f"land all ({reason})", exclude=[self.f.ids[k] for k in exclude])
         todo = [v for v in self.vehicles if v.k not in exclude and v.link.state.armed]
-        if not todo:
+        lost = [v for v in self.vehicles if v.k in exclude and v.link.state.armed]
+        if not todo and not lost:
             return
+        lost_hb = {v.k: v.link.state.heartbeat_t for v in lost}
+        self._landing_pump = self._pump
         try:
-            if brake:
+            if brake and todo:
                 for v in todo:
                     v.braking = False
                     self._brake(v, "before landing")
-                self._sleep(1.0)
+                self._brake_t = t_brake = self.now()
+                while self.now() < t_brake + 1.0:
+                    self._land_pump(0.02)
+                self._brake_t = None
+                for v in todo:
+                    v.braking = False
             for v in todo:
                 v.link.set_mode("LAND")
             t_end = self.now() + self.fc.land_timeout
             last_send = time.monotonic()
+            landed = not todo
             while self.now() < t_end:
-                self._pump(0.05)
+                self._land_pump(0.05)
                 if time.monotonic() - last_send > 0.5:  # repeat until the vehicle reports LAND
                     for v in todo:
                         if v.link.state.armed and v.link.state.mode != 9:
                             v.link.set_mode("LAND")
+                    for v in lost:
+                        s = v.link.state
+                        if s.heartbeat_t != lost_hb[v.k] and s.armed and s.mode != 9:
+                            self._event("command", f"{v.agent}: link back, still armed: LAND")
+                            v.link.set_mode("LAND")
                     last_send = time.monotonic()
-                if not any(v.link.state.armed for v in todo):
+                if not landed and not any(v.link.state.armed for v in todo):
+                    landed = True
                     self._event("phase", "landed and disarmed")
+                if landed and not any(v.link.state.armed for v in lost):
+                    for v in lost:
+                        self._event("vehicle", f"{v.agent}: link back, reports disarmed (landed by its own failsafe)")
                     return
             for v in todo:
                 if v.link.state.armed and self.pos[v.k, 2] < 0.08:
                     v.link.disarm(force=True)
                     self._event("command", f"{v.agent}: on the floor but armed after the land timeout: force disarm")
-            self._pump(0.5)
+            self._land_pump(0.5)
             still = [v.agent for v in todo if v.link.state.armed]
             if still:
                 self._event("error", f"vehicle(s) {', '.join(still)} still armed after landing (LAND commanded)")
+            gone = [v.agent for v in lost if v.link.state.armed]
+            if gone:
+                self._event("error", f"vehicle(s) {', '.join(gone)}: no link; last reported armed (their GCS failsafe, "
+                                     f"FS_GCS_ENABLE = 5 set before takeoff, lands them)")
         except KeyboardInterrupt:
             raise
         finally:
             self.phase = "landed" if prev_phase != "land" else self.phase
 
-    def _estop_all(self, reason: str) -> None:
-        self._event("estop", f"emergency motor stop of all vehicles ({reason})")
-        for _ in range(3):
+    def _land_pump(self, timeout: float) -> None:
+        """The event loop while landing; if it raises (a bug in the frame path), the links alone."""
+        try:
+            self._landing_pump(timeout)
+        except (KeyboardInterrupt, Abort):
+            raise
+        except Exception as e:  # noqa: BLE001 - landing must go on
+            if self._landing_pump == self._bare_pump:
+                raise
+            self._event("exception", f"while landing: {type(e).__name__}: {e}; landing on the links alone")
+            self._landing_pump = self._bare_pump
             for v in self.vehicles:
+                v.link.on_message = None  # the links still track state; the callbacks may be what failed
+
+    def _bare_pump(self, timeout: float) -> None:
+        """Links only: read every vehicle, send the GCS heartbeat at 1 Hz, nothing else."""
+        deadline = time.monotonic() + timeout
+        fds = [v.link.fileno() for v in self.vehicles if v.link.fileno() is not None]
+        while True:
+            try:
+                select.select(fds, [], [], max(0.0, min(deadline - time.monotonic(), 0.01)))
+            except (InterruptedError, OSError, ValueError):
+                pass
+            wall = time.monotonic()
+            for v in self.vehicles:
+                v.link.poll(wall)
+            if self._due("heartbeat", min(1.0, self.clock.wall_interval(1.0))):
+                for v in self.vehicles:
+                    v.link.heartbeat()
+            self.rec.tlog.flush()
+            if time.monotonic() >= deadline:
+                return
+
+    def _estop_all(self, reason: str) -> None:
+        """Emergency motor stop: force disarm + flight termination, repeated until every vehicle reports
+        disarmed (at most 1.5 s of wall time)."""
+        self._event("estop", f"emergency motor stop of all vehicles ({reason})")
+        first = time.monotonic()
+        deadline = first + 1.5
+        todo = list(self.vehicles)
+        while todo and time.monotonic() < deadline:
+            for v in todo:
                 v.link.disarm(force=True)
-            time.sleep(0.02)
+                v.link.command(mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 1)
+            t_next = time.monotonic() + 0.1
+            while time.monotonic() < t_next:
+                time.sleep(0.01)
+                for v in self.vehicles:
+                    v.link.poll()
+            todo = [v for v in todo if v.link.state.armed or (v.link.state.heartbeat_t or 0.0) < first]
+            self.rec.tlog.flush()
+        if todo:
+            self._event("error", f"emergency stop not confirmed by vehicle(s) {', '.join(v.agent for v in todo)}")
+        else:
+            self._event("estop", "every vehicle reports disarmed")
 
     # ------------------------------------------------------------------ status and report
     def _print_status(self, now: float) -> None:

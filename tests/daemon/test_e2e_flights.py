@@ -64,3 +64,66 @@ def test_replay_of_a_flight_reproduces_its_setpoints_exactly(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     rep = json.loads((tmp_path / "rep" / "summary.json").read_text())
     assert rep["identical"] and rep["frames"] == s["formation_frames"] > 500
+
+
+def _theorem3_ned(w_minus_v, heading_offset_deg):
+    """Q^T (w - v*) for a vehicle whose NED frame is the world rotated by h: M = F Rz(-h)."""
+    h = math.radians(heading_offset_deg)
+    rz = np.array([[math.cos(-h), -math.sin(-h), 0], [math.sin(-h), math.cos(-h), 0], [0, 0, 1]])
+    F = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]])
+    return F @ rz @ np.asarray(w_minus_v, float)
+
+
+def test_tetrahedron_3d_in_wind_converges_and_beats_ke0(tmp_path):
+    """3D tetrahedron, four vehicles, wind 0.3 m/s + turbulence 0.1 m/s, followers' velocity
+    estimates biased by -0.1 m/s per axis (w = [0.1, 0.1, 0.1]). Measured: FTISS ends at 0.16 of
+    error norm (f units: 1.6 cm of edge length at r_c 0.1 m), ke = 0 at 1.49. The bound 0.4 leaves
+    the turbulence and the alpha = 0.5 limit cycle room; 3x separates the two clearly."""
+    _, out, s = fly(tmp_path, "fig3_tetrahedron_3d", tag="ftiss")
+    assert s["status"] == "ok" and s["vehicles_armed_at_end"] == []
+    ftiss, _, _ = tail_mean(out)
+    assert ftiss < 0.4, ftiss
+    for agent, h in (("3", -30.0), ("4", 60.0)):  # heading offsets of configs/sitl/fig3_tetrahedron_3d.yaml
+        expect = _theorem3_ned([0.1, 0.1, 0.1], h)
+        assert np.linalg.norm(np.array(s["w_hat_final"][agent]) - expect) < 0.04, (agent, s["w_hat_final"][agent], expect)
+    _, out0, s0 = fly(tmp_path, "fig3_tetrahedron_3d", {"control": {"ke": 0.0}}, tag="ke0")
+    base, _, _ = tail_mean(out0)
+    assert s0["status"] == "ok" and base > 3.0 * ftiss, (ftiss, base)
+
+
+def test_hexagon_2d_with_moving_leaders_in_wind_beats_ke0(tmp_path):
+    """2D hexagon, six vehicles, leaders at [0.05, 0.05] m/s, wind + turbulence, four biased
+    followers. Measured tail means (last 25 % of 60 s): FTISS 0.5-0.9 (turbulence at kp 0.15 moves
+    the 9-edge norm by +-0.5), ke = 0 about 5.0: the bound 2.0 and a 2x separation."""
+    _, out, s = fly(tmp_path, "fig4_hexagon_2d", tag="ftiss")
+    assert s["status"] == "ok" and s["vehicles_armed_at_end"] == []
+    ftiss, _, _ = tail_mean(out)
+    assert ftiss < 2.0, ftiss
+    _, out0, s0 = fly(tmp_path, "fig4_hexagon_2d", {"control": {"ke": 0.0}}, tag="ke0")
+    base, _, _ = tail_mean(out0)
+    assert s0["status"] == "ok" and base > 2.0 * ftiss, (ftiss, base)
+
+
+def test_relay_mocap_feeds_each_vehicle_its_own_pose(tmp_path):
+    """relay_mocap: VISION_POSITION_ESTIMATE at the configured rate; a vehicle with a noisy own
+    position estimate (5 cm) then reports LOCAL_POSITION_NED that follows the mocap pose."""
+    from pymavlink import mavutil
+
+    over = {"relay_mocap": {"enabled": True, "rate": 40}, "sitl": {"noise": {"position": 0.05}},
+            "flight": {"duration": 6.0}}
+    _, out, s = fly(tmp_path, "experiment_triangle_2d", over)
+    assert s["status"] == "ok"
+    m = mavutil.mavlink_connection(str(out / "session.tlog"))
+    vis, lpos = {}, {}
+    while (msg := m.recv_match(type=["VISION_POSITION_ESTIMATE", "LOCAL_POSITION_NED"])) is not None:
+        if msg.get_type() == "VISION_POSITION_ESTIMATE":
+            vis.setdefault(msg.usec, 0)
+            vis[msg.usec] += 1
+        elif msg.get_srcSystem() == 3:
+            lpos[msg.time_boot_ms] = msg.z
+    usec = np.array(sorted(vis))
+    rate = (len(usec) - 1) / ((usec[-1] - usec[0]) * 1e-6)
+    assert rate == pytest.approx(40.0, rel=0.1) and set(vis.values()) == {3}  # one per vehicle per instant
+    z = np.array([lpos[k] for k in sorted(lpos)])
+    hover = z[len(z) // 2:]  # formation phase at 1 m: NED z = -(1 m - start height 0)
+    assert np.std(np.diff(hover)) < 0.02  # the 5 cm white noise of the own estimate would give ~0.07
