@@ -454,7 +454,7 @@ class MavlinkVehicle:
             if name is None:
                 return FAILED
             iv = self.intervals[name]
-            self._send(self.mav.message_interval_encode(int(p[0]), 0 if iv is None else int(round(iv * 1e6))))
+            self._send(self.mav.message_interval_encode(int(p[0]), -1 if iv is None else int(round(iv * 1e6))))
             return ACCEPTED
         if cmd == M.MAV_CMD_REQUEST_MESSAGE:
             name = MSG_NAMES.get(int(p[0])) if _finite(p[0]) else None

@@ -265,6 +265,9 @@ def test_message_interval_and_request_message(one):
     n = len(g.log)
     assert g.cmd(M.MAV_CMD_GET_MESSAGE_INTERVAL, ATT) == ACCEPTED
     assert g.wait("MESSAGE_INTERVAL", since=n).interval_us == 20_000
+    n = len(g.log)
+    assert g.cmd(M.MAV_CMD_GET_MESSAGE_INTERVAL, VFR) == ACCEPTED
+    assert g.wait("MESSAGE_INTERVAL", since=n).interval_us == -1  # disabled
     assert g.cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, ATT, 0) == ACCEPTED
     g.run(0.5)
     t0 = sw.t

@@ -286,11 +286,12 @@ def test_battery_failsafe_from_a_raised_threshold_rtl():
 
 
 def test_brake_and_loiter_hold_position_in_wind():
-    """STABILIZE / ALT_HOLD / LOITER / BRAKE hold position (no RC sticks here), even in a 0.5 m/s wind;
-    a zero velocity target in GUIDED drifts with it (the Crazyflie velocity loop holds no position)."""
+    """STABILIZE / ALT_HOLD / LOITER / BRAKE hold position (no RC sticks here), even in a 1 m/s wind;
+    a zero velocity target in GUIDED drifts with it (the Crazyflie velocity loop holds no position; with
+    its integral off the steady drift is ~0.05 m/s at 1 m/s of wind, docs/sitl.md)."""
     from sitl.config import WindConfig
 
-    sp = spec(1, wind=WindConfig(mean=(0.5, 0.0, 0.0)), velocity_integral=False)
+    sp = spec(1, wind=WindConfig(mean=(1.0, 0.0, 0.0)), velocity_integral=False)
     with sitl(sp, speed=20.0) as sw:
         g = Gcs(sw, sp.vehicles[0].port)
         g.connect()
@@ -300,7 +301,7 @@ def test_brake_and_loiter_hold_position_in_wind():
         p0 = sw.bank.pos[0].copy()
         g.stream(lambda: g.setpoint(1, VEL_ONLY, vel=(0, 0, 0)), 0.5, 4.0)
         drift = sw.bank.pos[0] - p0
-        assert drift[0] > 0.05  # drifts downwind
+        assert drift[0] > 0.12  # drifts downwind
         for mode in (17, 5, 2, 0):
             assert g.cmd(M.MAV_CMD_DO_SET_MODE, 1, mode) == ACCEPTED
             g.run(2.0)

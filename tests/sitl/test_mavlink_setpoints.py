@@ -260,25 +260,44 @@ def test_setpoints_on_the_ground_do_not_take_off():
 
 
 def test_local_position_and_attitude_consistent_with_truth(flying):
+    """Every LOCAL_POSITION_NED / ATTITUDE sent while manoeuvring, against the true state at the instant it
+    was built (captured by the runner's send hook), mapped through the heading offset here."""
     sw, g = flying
-    g.setpoint(F_LOCAL, VEL_ONLY, vel=(0.2, -0.3, 0.0))
-    g.run(1.5)
     origin = np.array(sw.spec.vehicles[0].start)
     north, east = world_dir_of_ned(np.array([1.0, 0, 0]), H), world_dir_of_ned(np.array([0, 1.0, 0]), H)
-    for _ in range(5):
-        n = len(g.log)
-        lp = g.wait("LOCAL_POSITION_NED", since=n)
-        att = g.wait("ATTITUDE", since=n)
-        p, yaw = truth(sw)
-        v = sw.bank.vel[0]
+    captured = []
+    chained = sw.recorder
+
+    def recorder(direction, face, x):
+        chained(direction, face, x)
+        if direction == "out":
+            captured.append((bytes(x), sw.bank.pos[0].copy(), sw.bank.vel[0].copy(), sw.bank.quat[0].copy()))
+
+    sw.recorder = recorder
+    g.setpoint(F_LOCAL, VEL_ONLY, vel=(0.2, -0.3, 0.0))
+    g.run(1.0)
+    g.setpoint(F_LOCAL, VEL_ONLY & ~(1 << 11), vel=(-0.3, 0.1, -0.1), yaw_rate=0.6)  # turning while moving
+    g.run(1.0)
+    sw.recorder = chained
+    dec = M.MAVLink(None)
+    n_lp = n_att = 0
+    for buf, p, v, q in captured:
+        m = dec.parse_char(buf)
         rel = p - origin
-        # the messages are up to one stream period (and the test's read delay) old: compare loosely
-        assert [lp.x, lp.y, lp.z] == pytest.approx([rel @ north, rel @ east, -rel[2]], abs=0.06)
-        assert [lp.vx, lp.vy, lp.vz] == pytest.approx([v @ north, v @ east, -v[2]], abs=0.06)
-        heading = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        yaw_ned = math.atan2(heading @ east, heading @ north)
-        assert wrap_deg(math.degrees(att.yaw - yaw_ned)) == pytest.approx(0.0, abs=3.0)
-        g.run(0.3)
+        if m.get_type() == "LOCAL_POSITION_NED":  # the onboard estimate: updated at 100 Hz, so up to 10 ms old
+            assert [m.x, m.y, m.z] == pytest.approx([rel @ north, rel @ east, -rel[2]], abs=0.005)
+            assert [m.vx, m.vy, m.vz] == pytest.approx([v @ north, v @ east, -v[2]], abs=0.025)
+            n_lp += 1
+        elif m.get_type() == "ATTITUDE":
+            # body x (forward) and body z in the world, from the true quaternion
+            w, x, y, z = q
+            fwd = np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)])
+            yaw_ned = math.atan2(fwd @ east, fwd @ north)
+            pitch_ned = math.asin(np.clip(fwd[2], -1, 1))  # nose up = positive (NED/FRD)
+            assert wrap_deg(math.degrees(m.yaw - yaw_ned)) == pytest.approx(0.0, abs=1e-3)
+            assert m.pitch == pytest.approx(pitch_ned, abs=1e-5)
+            n_att += 1
+    assert n_lp >= 8 and n_att >= 18
     # in hover the attitude is level and the local velocity zero
     g.setpoint(F_LOCAL, VEL_ONLY, vel=(0, 0, 0))
     g.run(2.0)
