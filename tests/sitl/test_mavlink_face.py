@@ -95,6 +95,8 @@ def test_refusals_like_arducopter(one):
     assert g.cmd(C.MAV_CMD_DO_SET_MODE, 1, 3) == FAILED  # AUTO: no missions here
     assert g.cmd(C.MAV_CMD_DO_SET_MODE, 1, 99) == FAILED
     assert face.mode == 17
+    assert g.cmd(C.MAV_CMD_NAV_RETURN_TO_LAUNCH) == ACCEPTED and face.mode == 6
+    assert g.cmd(C.MAV_CMD_NAV_LOITER_UNLIM) == ACCEPTED and face.mode == LOITER
     # unsupported commands; arm/disarm with a param1 that is neither 0 nor 1
     assert g.cmd(C.MAV_CMD_DO_SET_SERVO, 1, 1500) == UNSUPPORTED
     assert g.cmd(C.MAV_CMD_NAV_WAYPOINT) == UNSUPPORTED

@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from face_helpers import (
     ACCEPTED, GUIDED, LOITER, POS_ONLY, VEL_ONLY, YAW_IGNORE, YAW_RATE_IGNORE, Gcs, angle_between, sitl, spec,
-    unit, world_dir_of_ned, wrap_deg,
+    world_dir_of_ned, wrap_deg,
 )
 
 H = math.radians(30.0)  # heading offset
@@ -354,3 +354,18 @@ def test_vision_position_estimate_is_fused(flying):
     g.stream(send_mocap, 0.05, 4.0)
     p2, _ = truth(sw)
     assert ((p2 - p0) @ east) == pytest.approx(-0.2, abs=0.04)
+
+
+def test_condition_yaw(flying):
+    sw, g = flying
+    assert g.cmd(M.MAV_CMD_CONDITION_YAW, 90, 0, 0, 0) == ACCEPTED  # absolute: local east = world yaw H
+    g.run(3.0)
+    _, yaw = truth(sw)
+    assert wrap_deg(math.degrees(yaw - H)) == pytest.approx(0.0, abs=8.0)
+    _, y0 = truth(sw)
+    assert g.cmd(M.MAV_CMD_CONDITION_YAW, 40, 0, -1, 1) == ACCEPTED  # relative, counter-clockwise
+    g.run(3.0)
+    _, y1 = truth(sw)
+    assert wrap_deg(math.degrees(y1 - y0)) == pytest.approx(40.0, abs=8.0)
+    assert g.cmd(M.MAV_CMD_CONDITION_YAW, 400, 0, 0, 0) == 4  # FAILED: not an angle
+    assert g.cmd(M.MAV_CMD_CONDITION_YAW, 10, 0, 0, 2) == 4  # FAILED: param4 is 0 or 1
