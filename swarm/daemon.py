@@ -423,6 +423,7 @@ class FlightDaemon:
                 v.M = ned.world_to_ned(h)
                 v.origin = self.pos[v.k] - v.M.T @ np.asarray(s.local_pos)
                 v.relay_M, v.relay_h = v.M.copy(), h
+        problems += self._start_problems()
         if problems:
             raise UserError("pre-flight: " + "; ".join(problems))
         want = {"FS_GCS_ENABLE": 5.0, "FS_GCS_TIMEOUT": self.lim.fs_gcs_timeout, "GUID_TIMEOUT": self.lim.guid_timeout,
@@ -443,6 +444,21 @@ class FlightDaemon:
             self._event("warning", b)
         self._event("phase", "preflight ok", heading_offsets_deg={v.agent: round(math.degrees(v.h), 2)
                                                                   for v in self.vehicles})
+
+    def _start_problems(self) -> list[str]:
+        """Start positions outside the geofence or closer than limits.min_separation: refused before
+        anything is armed (flying there would trip the failsafe, or collide)."""
+        p = self.start_positions()
+        lo, hi = self.lim.geofence_min, self.lim.geofence_max
+        out = [f"start position of vehicle {a} {p[k].round(3).tolist()} lies outside limits.geofence"
+               for k, a in enumerate(self.f.ids) if np.any(p[k] < lo) or np.any(p[k] > hi)]
+        for i in range(len(p)):
+            for j in range(i + 1, len(p)):
+                d = float(np.linalg.norm(p[i] - p[j]))
+                if d < self.lim.min_separation:
+                    out.append(f"start positions of vehicles {self.f.ids[i]} and {self.f.ids[j]} are {d:.3f} m apart "
+                               f"(limits.min_separation {self.lim.min_separation:g} m)")
+        return out
 
     def _wait(self, pred, timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
@@ -561,11 +577,25 @@ class FlightDaemon:
                 return
         raise Abort(f"not at the start positions after {self.fc.start_timeout:g} s")
 
+    #: m: the PI trackers integrate only within this distance of their target (integral separation)
+    INTEG_RADIUS = 0.25
+
+    def _integrable(self, cmd: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """Anti-windup of the PI trackers (rows of cmd, e): integrate only while the command is within the
+        speed limits (it will not be clipped) and the error is small (the integral is for the steady
+        offset a disturbance leaves, not for the approach)."""
+        cmd, e = np.atleast_2d(cmd), np.atleast_2d(e)
+        return ((np.hypot(cmd[:, 0], cmd[:, 1]) <= self.lim.max_horizontal_speed)
+                & (np.abs(cmd[:, 2]) <= self.lim.max_vertical_speed)
+                & (np.linalg.norm(e, axis=1) < self.INTEG_RADIUS))
+
     def _track(self, k: int, target: np.ndarray, v_ff: np.ndarray, dt: float, gain: float) -> np.ndarray:
         """PI tracking of a world target on mocap -> world velocity (a biased vehicle would drift on P alone)."""
         e = target - self.pos[k]
-        self._integ[k] = np.clip(self._integ[k] + e * dt, -0.5, 0.5)
-        return v_ff + gain * e + 0.5 * gain * gain * self._integ[k]
+        cmd = v_ff + gain * e + 0.5 * gain * gain * self._integ[k]
+        if self._integrable(cmd, e)[0]:
+            self._integ[k] = np.clip(self._integ[k] + e * dt, -0.5, 0.5)
+        return cmd
 
     def _goto_step(self, t: float) -> None:
         dt = min(max(t - getattr(self, "_goto_t", t), 0.0), 0.1)
@@ -739,10 +769,11 @@ class FlightDaemon:
         if f.dimension == 2:
             target[:, 2] = alt
         e = target - self.pos[L]
-        # no windup: a braking leader's plan-tracking integral holds (its hold integrates its own error)
-        self._integ[L] = np.clip(self._integ[L] + np.where(braking[L][:, None], 0.0, e) * step, -0.5, 0.5)
         g = self.fc.leader_gain
         vw[L] = v_plan + g * e + 0.5 * g * g * self._integ[L]
+        # no windup: a braking or saturated leader's plan-tracking integral holds (a hold integrates its own)
+        grow = self._integrable(vw[L], e) & ~braking[L]
+        self._integ[L] = np.clip(self._integ[L] + np.where(grow[:, None], e, 0.0) * step, -0.5, 0.5)
         h = np.hypot(vw[:, 0], vw[:, 1])
         scale = np.minimum(1.0, self.lim.max_horizontal_speed / np.maximum(h, 1e-12))
         vw[:, :2] *= scale[:, None]

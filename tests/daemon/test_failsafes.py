@@ -1,0 +1,255 @@
+"""Issue 5 section 3's failsafes, each against the SITL (`swarm sitl` and `swarm run` in two processes
+over real sockets), asserted from the run directory and from the SITL's truth.
+
+Times: the SITL's fault windows (occlusions, link outages) are in SITL time (its vehicles boot at
+t = 0); the run directory is in the run clock; `run_to_sitl` maps one to the other from the
+vehicles' boot times the daemon records.  With `--speed 8` the SITL reaches the formation phase at
+SITL t = 23..28 s (measured; a wall second of process start-up is 8 SITL seconds), so faults at
+SITL t = 36 s fall inside a 24 s formation phase; each test checks that they did.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from failsafe_helpers import (
+    SitlTime, assert_all_down, events_of, first_t, fly, formation_window, read_tlog, run_to_sitl,
+)
+
+pytest.importorskip("motioncapture")
+
+TRI = "experiment_triangle_2d"
+SPEED = 6.0
+MOCAP_SPEED = 5.0
+FLIGHT = {"duration": 24.0, "hover_time": 1.0}
+T_FAULT = 36.0  # SITL s
+
+
+# mocap timeouts for the tests: at --speed K one wall second of a process's scheduling hiccup is K
+# SITL seconds without frames; 0.5 s is 62 ms of wall time at K = 8 (the default 0.3 s tripped on
+# stream-wide gaps on a loaded 2-core machine).  The mechanism is the same for any value.
+MOCAP_LIMITS = {"mocap_timeout": 0.5, "mocap_land_timeout": 2.5}
+
+
+def _occlusion(frm, to, body="cf1"):
+    return {"flight": FLIGHT, "limits": MOCAP_LIMITS,
+            "sitl": {"natnet": {"occlusions": [{"body": body, "from": frm, "to": to}]}}}
+
+
+def _in(events, t0, t1, off):
+    return [e for e in events if e["t"] is not None and t0 <= e["t"] + off <= t1]
+
+
+def test_mocap_loss_of_one_body_brakes_it_and_its_observers_freezes_their_estimates_then_releases(tmp_path):
+    """Leader 1's rigid body occluded for 1.5 s (limits.mocap_timeout 0.5 s < 1.5 s < mocap_land_timeout
+    2.5 s) in the formation phase: leader 1 and follower 3 (which measures a bearing to 1) brake and
+    hold; leader 2 (who sees nobody) does not; follower 3's estimate is frozen over the brake; both
+    are released when the body is back and the flight ends normally."""
+    occ0, occ1 = T_FAULT, T_FAULT + 1.5
+    f = fly(tmp_path, TRI, _occlusion(occ0, occ1), speed=MOCAP_SPEED)
+    assert f.returncode == 0, f.stdout + f.stderr
+    s, ev, tr = f.summary, f.events, f.truth
+    off = run_to_sitl(ev)
+    t_form, t_land = formation_window(ev)
+    assert t_form + off < occ0 - 1.0 and occ1 + 1.0 < t_land + off, "the occlusion must fall in the formation phase"
+    assert s["status"] == "ok" and s["failsafes"] == [] and s["vehicles_armed_at_end"] == []
+    # (a stream-wide gap elsewhere, a scheduling hiccup, would brake everyone briefly: only the window counts)
+    win = _in(ev, occ0, occ1 + 0.3, off)
+    brakes = {e["vehicle"]: e for e in events_of(win, "brake")}
+    releases = {e["vehicle"]: e for e in events_of(win, "release")}
+    assert set(brakes) == {"1", "3"} and set(releases) == {"1", "3"}, (brakes, releases)
+    assert "mocap lost" in brakes["1"]["text"] and "neighbour" in brakes["3"]["text"]
+    t_brake = min(e["t"] for e in brakes.values()) + off
+    t_rel = max(e["t"] for e in releases.values()) + off
+    # brake once the body has been unseen for mocap_timeout (0.5 s)
+    print(f"brake {t_brake - occ0:.3f} s after the occlusion began, release {t_rel - occ1:.3f} s after it ended")
+    assert 0.45 <= t_brake - occ0 < 0.65, t_brake - occ0
+    assert -0.05 <= t_rel - occ1 < 0.15, t_rel - occ1
+    # the law's freeze mask and the estimate over the brake
+    li, ts = f.law_inputs(), f.ts()
+    t_li = li["t"] + t_form + off  # law time is from the formation start
+    frozen = li["freeze_3"] == 1
+    assert frozen.any()
+    fz = t_li[frozen]
+    assert t_brake - 0.05 <= fz.min() and fz.max() <= t_rel + 0.05, (fz.min(), fz.max(), t_brake, t_rel)
+    assert frozen[(t_li > t_brake + 0.05) & (t_li < t_rel - 0.05)].all()
+    t_ts = ts["t"] + t_form + off
+    w = np.stack([ts[f"what_3_{c}"] for c in "xyz"], axis=1)
+    inside = (t_ts > t_brake + 0.05) & (t_ts < t_rel - 0.05)
+    assert inside.sum() > 50
+    w_in = w[inside]
+    assert np.all(w_in == w_in[0]), np.abs(w_in - w_in[0]).max()
+    # outside the brake the estimate does move (so the check above is not vacuous)
+    before = (t_ts > t_brake - 1.0) & (t_ts < t_brake - 0.05)
+    assert np.abs(np.diff(w[before], axis=0)).sum() > 0
+    # truth: vehicles 1 and 3 hold still while braking (after the stop); 2 keeps flying its plan
+    hold = tr.window(t_brake + 0.3, t_rel)
+    for a in ("1", "3"):
+        p = tr.pos[a][hold]
+        speed = np.linalg.norm(tr.vel[a][hold][:, :2], axis=1)
+        drift = np.linalg.norm(p[:, :2] - p[0, :2], axis=1).max()
+        print(f"vehicle {a} braking: max horizontal speed {speed.max():.3f} m/s, drift {drift:.3f} m")
+        assert speed.max() < 0.06 and drift < 0.03, (a, speed.max(), drift)
+    # the flight went on: formation phase to its end, then landed
+    assert events_of(ev, "phase", "land all (end of run)")
+    assert t_land - t_form >= FLIGHT["duration"] - 0.1
+    assert s["error_norm_final"] < 0.2, s["error_norm_final"]
+    assert_all_down(tr)
+
+
+def test_mocap_loss_beyond_the_land_timeout_lands_all(tmp_path):
+    occ0, occ1 = T_FAULT, T_FAULT + 4.0  # 4 s > limits.mocap_land_timeout (2.5 s)
+    f = fly(tmp_path, TRI, _occlusion(occ0, occ1), speed=MOCAP_SPEED)
+    assert f.returncode == 1, f.stdout + f.stderr
+    s, ev, tr = f.summary, f.events, f.truth
+    off = run_to_sitl(ev)
+    assert s["status"].startswith("aborted: mocap lost rigid body(ies) of 1"), s["status"]
+    assert [x["phase"] for x in s["failsafes"]] == ["formation"]
+    t_fs = first_t(ev, "failsafe", "mocap lost") + off
+    print(f"land-all failsafe {t_fs - occ0:.3f} s after the occlusion began")
+    assert 2.45 <= t_fs - occ0 < 2.7, t_fs - occ0
+    assert events_of(ev, "brake", "mocap lost")  # it braked first (after 0.3 s)
+    t_land = first_t(ev, "phase", "land all") + off
+    assert t_land - t_fs < 0.05
+    assert events_of(ev, "phase", "landed and disarmed")
+    assert s["vehicles_armed_at_end"] == []
+    for a in tr.names:
+        assert tr.mode[a][tr.at(t_land + 1.0)] == "LAND", a
+        assert tr.disarm_time(a, after=t_land) is not None
+    assert_all_down(tr)
+
+
+def test_link_loss_of_one_vehicle_lands_the_others_and_it_lands_by_its_gcs_failsafe(tmp_path):
+    """Follower 3's link is down (both ways) for SITL t in [36, 46): the daemon lands 1 and 2 after
+    limits.link_timeout (2 s); vehicle 3 stops by GUID_TIMEOUT (1 s, set pre-flight) and lands by its
+    own GCS failsafe (FS_GCS_ENABLE = 5 after FS_GCS_TIMEOUT = 3 s, set pre-flight); when the link is
+    back the daemon sees it disarmed."""
+    out0, out1 = T_FAULT, T_FAULT + 10.0
+    f = fly(tmp_path, TRI, {"flight": FLIGHT, "sitl": {"faults": {"links": {3: {"outage": [out0, out1]}}}}},
+            speed=SPEED)
+    assert f.returncode == 1, f.stdout + f.stderr
+    s, ev, tr = f.summary, f.events, f.truth
+    off = run_to_sitl(ev)
+    t_form, _ = formation_window(ev)
+    assert t_form + off < out0 - 1.0
+    assert s["status"].startswith("aborted: link to vehicle 3 lost"), s["status"]
+    t_fs = first_t(ev, "failsafe", "link to vehicle 3 lost") + off
+    # limits.link_timeout (2 s) after vehicle 3's last heartbeat that got through (1 Hz: up to 1 s before the outage)
+    sitl_t = SitlTime(f.out)
+    hb3 = sitl_t(np.array([m._timestamp for m in read_tlog(f.out, ("HEARTBEAT",)) if m.get_srcSystem() == 3]))
+    t_hb = hb3[hb3 < out0].max()
+    print(f"link failsafe {t_fs - t_hb:.3f} s after vehicle 3's last heartbeat ({out0 - t_hb:.2f} s before the outage)")
+    assert 2.0 <= t_fs - t_hb < 2.3, (t_fs, t_hb)
+    assert not (hb3 > out0).any() or hb3[hb3 > out0].min() >= out1  # nothing got through the outage
+    land = events_of(ev, "phase", "land all")[0]
+    assert land["exclude"] == ["3"]
+    for a in ("1", "2"):  # landed by the daemon
+        assert tr.mode[a][tr.at(t_fs + 1.0)] == "LAND", a
+    # vehicle 3: stopped by GUID_TIMEOUT, landed by its GCS failsafe during the outage
+    sev = dict((text, t) for t, text in reversed(f.sitl_events("3")))
+    assert "GUID_TIMEOUT: velocity target zeroed" in sev and "GCS failsafe" in sev, f.sitl_events("3")
+    t_guid, t_gcs = sev["GUID_TIMEOUT: velocity target zeroed"], sev["GCS failsafe"]
+    print(f"vehicle 3: GUID_TIMEOUT {t_guid - out0:.2f} s, GCS failsafe {t_gcs - out0:.2f} s after the outage began")
+    # GUID_TIMEOUT / FS_GCS_TIMEOUT after the last setpoint / GCS heartbeat that got through before the outage
+    assert 0.8 <= t_guid - out0 <= 1.05
+    assert 2.0 <= t_gcs - out0 <= 3.05
+    assert sev.get("mode LAND (GCS failsafe)") == t_gcs
+    t_dis3 = tr.disarm_time("3", after=out0)
+    assert t_dis3 is not None and t_dis3 < out1, t_dis3
+    # its velocity target is zero from GUID_TIMEOUT on: what it still flies is its velocity-estimate bias
+    # (sitl.velocity_bias of vehicle 3 [-0.1, 0.1, 0]: it flies v_target - bias)
+    stopped = tr.window(t_guid + 0.8, t_gcs)
+    v_mean = tr.vel["3"][stopped][:, :2].mean(axis=0)
+    print(f"vehicle 3 after GUID_TIMEOUT: mean velocity {v_mean.round(3)} m/s (minus its bias: [0.1, -0.1])")
+    assert np.all(np.abs(v_mean - [0.1, -0.1]) < 0.04), v_mean
+    assert_all_down(tr)
+    # the daemon saw it again once the link was back: nothing is left armed
+    assert s["vehicles_armed_at_end"] == [], s["vehicles_armed_at_end"]
+
+
+def test_battery_below_the_limit_lands_all(tmp_path):
+    """limits.low_battery_voltage 3.84 V: on the ground a full cell reads ~4.16 V (pre-flight passes);
+    in the air it sags under the hover current (~3.88 V) and falls ~0.004 V/s, so it crosses the
+    limit in flight: land all."""
+    lim = 3.84
+    f = fly(tmp_path, TRI, {"flight": FLIGHT, "limits": {"low_battery_voltage": lim}}, speed=SPEED)
+    assert f.returncode == 1, f.stdout + f.stderr
+    s, ev, tr = f.summary, f.events, f.truth
+    off = run_to_sitl(ev)
+    assert s["status"].startswith("aborted: vehicle") and f"below {lim:g} V" in s["status"], s["status"]
+    fs = s["failsafes"][0]
+    assert fs["phase"] in ("hover", "fix_frames", "goto_start", "formation"), fs
+    who = fs["reason"].split()[1].rstrip(":")
+    t_fs = fs["t"] + off
+    v_truth = tr.voltage[who][tr.at(t_fs)]
+    print(f"battery failsafe in phase {fs['phase']} at SITL t = {t_fs:.1f} s: vehicle {who} at {v_truth:.3f} V (truth)")
+    assert v_truth < lim + 0.01  # the SITL's battery really was there (SYS_STATUS at 2 Hz lags by <= 0.5 s)
+    t_arm = min(tr.t[tr.armed[a]].min() for a in tr.names)
+    assert tr.voltage[who][tr.window(0, t_arm)].min() > lim + 0.2  # on the ground it was well above
+    t_land = first_t(ev, "phase", "land all") + off
+    for a in tr.names:
+        assert tr.mode[a][tr.at(t_land + 1.0)] == "LAND", a
+    assert events_of(ev, "phase", "landed and disarmed") and s["vehicles_armed_at_end"] == []
+    assert_all_down(tr)
+
+
+def test_geofence_breach_brakes_then_lands_all(tmp_path):
+    """A geofence whose +x wall is 0.3 m beyond leader 2's start: the leaders' plan (+x at 0.05 m/s)
+    takes it through the wall in the formation phase: every vehicle brakes (holds), then all land."""
+    fence = {"min": [-1.5, -1.5, 0.0], "max": [1.3, 2.5, 2.0]}
+    f = fly(tmp_path, TRI, {"flight": FLIGHT, "limits": {"geofence": fence}}, speed=SPEED)
+    assert f.returncode == 1, f.stdout + f.stderr
+    s, ev, tr = f.summary, f.events, f.truth
+    off = run_to_sitl(ev)
+    assert s["status"] == "aborted: geofence breach by vehicle(s) 2", s["status"]
+    assert s["failsafes"][0]["phase"] == "formation"
+    t_fs = first_t(ev, "failsafe", "geofence") + off
+    x2 = tr.pos["2"][tr.at(t_fs), 0]
+    print(f"geofence failsafe with vehicle 2 at x = {x2:.3f} m (truth; wall at 1.3 m)")
+    assert 1.28 < x2 < 1.36
+    brakes = events_of(ev, "brake", "before landing")
+    assert sorted(e["vehicle"] for e in brakes) == ["1", "2", "3"]
+    assert all(e["on"] == "mocap" for e in brakes)
+    t_land_cmd = min(tr.t[(tr.mode[a] == "LAND")].min() for a in tr.names)
+    print(f"LAND {t_land_cmd - t_fs:.2f} s after the breach")
+    # a 1 s brake (of the run clock: it tracks the SITL at its average rate, which on a loaded machine
+    # wanders 5-8 x around the requested 6 x; 50 Hz truth rows) first
+    assert 0.8 <= t_land_cmd - t_fs < 1.3
+    hold = tr.window(t_fs + 0.5, t_land_cmd)
+    for a in tr.names:
+        sp = np.linalg.norm(tr.vel[a][hold][:, :2], axis=1)
+        print(f"vehicle {a} braking: horizontal speed {sp.max():.3f} m/s max over the last 0.5 s of the brake")
+        assert sp.max() < 0.06, (a, sp.max())
+    assert tr.pos["2"][tr.window(t_fs, tr.t[-1]), 0].max() < 1.4  # it stopped close to the wall
+    assert events_of(ev, "phase", "landed and disarmed") and s["vehicles_armed_at_end"] == []
+    assert_all_down(tr)
+
+
+def test_separation_below_the_minimum_brakes_then_lands_all(tmp_path):
+    """Leaders 1 and 2 swap sides on the way to their start positions (each flies across the other's
+    path at up to 0.5 m/s): at limits.min_separation 0.4 m the daemon brakes everyone, they stop
+    short of each other (and back off to the hold points), then all land."""
+    over = {"flight": {**FLIGHT, "start_positions": {1: [1.0, 0.0, 1.0], 2: [0.0, 0.0, 1.0], 3: [0.5, 0.866, 1.0]}},
+            "limits": {"min_separation": 0.4}}
+    f = fly(tmp_path, TRI, over, speed=SPEED)
+    assert f.returncode == 1, f.stdout + f.stderr
+    s, ev, tr = f.summary, f.events, f.truth
+    off = run_to_sitl(ev)
+    assert s["status"].startswith("aborted: vehicles 1 and 2 0.3") and "limits.min_separation 0.4 m" in s["status"]
+    assert s["failsafes"][0]["phase"] == "goto_start"
+    t_fs = first_t(ev, "failsafe", "apart") + off
+    d12 = np.linalg.norm(tr.pos["1"] - tr.pos["2"], axis=1)
+    d_fs = d12[tr.at(t_fs)]
+    t_land_cmd = min(tr.t[(tr.mode[a] == "LAND")].min() for a in tr.names)
+    brake = tr.window(t_fs, t_land_cmd)
+    closest = d12[brake].min()
+    print(f"separation failsafe at {d_fs:.3f} m (truth), closest {closest:.3f} m during the brake, "
+          f"{d12[tr.at(t_land_cmd)]:.3f} m when LAND started")
+    assert 0.3 < d_fs < 0.45
+    assert sorted(e["vehicle"] for e in events_of(ev, "brake", "before landing")) == ["1", "2", "3"]
+    assert closest > 0.1  # closing at ~1 m/s, they stop 0.1-0.15 m past the trip point each
+    assert d12[tr.at(t_land_cmd)] > 0.3  # and fly back to their hold points
+    assert 0.8 <= t_land_cmd - t_fs < 1.3
+    assert d12[tr.window(t_land_cmd, tr.t[-1])].min() > 0.3  # LAND descends vertically
+    assert events_of(ev, "phase", "landed and disarmed") and s["vehicles_armed_at_end"] == []
+    assert_all_down(tr)
