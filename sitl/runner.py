@@ -27,6 +27,8 @@ from .spec import SitlSpec
 from .vehicles import VehicleBank
 
 CONTROL_DT = 0.01  # s: the faces' tick (the firmware's 100 Hz position-loop rate)
+MAX_LAG = 1.0  # wall s: a paced SITL catches up a lag up to this (load jitter: sim stays K x wall + const);
+# a longer stall (suspend, debugger) is forgiven instead of being followed by a flat-out burst
 
 
 class SitlSwarm:
@@ -103,7 +105,7 @@ class SitlSwarm:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.wall_start = None
-        self.stats = dict(loops=0, ticks=0, frames=0)
+        self.stats = dict(loops=0, ticks=0, frames=0, lag_dropped=0.0)
 
     # ------------------------------------------------------------------ clock and state views
     @property
@@ -213,6 +215,9 @@ class SitlSwarm:
                 # pacing: wait (on the sockets) while simulated time is ahead of speed x wall time
                 if self.speed is not None:
                     ahead = (t - sim0) / self.speed - (time.monotonic() - wall0)
+                    if ahead < -MAX_LAG:  # after a stall, catch up at most MAX_LAG: no long burst of
+                        wall0 += -ahead - MAX_LAG  # simulated time that clients would see as a time warp
+                        self.stats["lag_dropped"] += -ahead - MAX_LAG
                     timeout = max(0.0, min(ahead, 0.02))
                 else:
                     timeout = 0.0

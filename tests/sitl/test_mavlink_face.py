@@ -315,7 +315,7 @@ def test_clocks_run_in_simulated_time():
         sim_ms = b.time_boot_ms - a.time_boot_ms
         unix_us = b.time_unix_usec - a.time_unix_usec
         assert sim_ms == pytest.approx(unix_us / 1000.0, abs=2.0)  # both clocks are the simulated one
-        assert 4.2 <= sim_ms / 1000.0 / (w1 - w0) <= 5.3
+        assert 4.0 <= sim_ms / 1000.0 / (w1 - w0) <= 6.0  # (pacing itself: test_sitl_runner.py)
         att = g.wait("ATTITUDE")
         assert abs(att.time_boot_ms / 1000.0 - sw.t) < 0.3  # time since boot = simulated time
         g.close()
