@@ -71,9 +71,10 @@ class SitlSwarm:
             for k, vs in enumerate(spec.vehicles):
                 self.faces.append(MavlinkVehicle(self, k, vs, spec.params, spec.signing_key, spec.gcs_stream,
                                                  np.random.default_rng([spec.seed, 11, k])))
-        except OSError as exc:
+        except (OSError, OverflowError) as exc:  # OverflowError: a port beyond 65535
             self.close()
-            raise OSError(f"cannot bind UDP {vs.host}:{vs.port} for vehicle {vs.name}: {exc.strerror}") from None
+            why = getattr(exc, "strerror", None) or str(exc)
+            raise OSError(f"cannot bind UDP {vs.host}:{vs.port} for vehicle {vs.name}: {why}") from None
         self._by_fd = {f.sock.fileno(): f for f in self.faces}
         self._reboots = sorted((t, k) for k, vs in enumerate(spec.vehicles) for t in vs.reboot_at)
         self.natnet: NatNetServer | None = None

@@ -34,9 +34,11 @@ def run(args) -> int:
         raise UserError(f"--speed must be > 0, got {args.speed}")
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration must be > 0, got {args.duration}")
-    if args.port_base is not None and not 1 <= args.port_base <= 65535 - 1000:
-        raise UserError(f"--port-base out of range: {args.port_base}")
+    if args.port_base is not None and not 1 <= args.port_base <= 65535:
+        raise UserError(f"--port-base out of range 1..65535: {args.port_base}")
     spec = load_sitl_spec(args.config, port_base=args.port_base)
+    if args.port_base is not None and args.port_base + len(spec.vehicles) - 1 > 65535:
+        raise UserError(f"--port-base {args.port_base}: {len(spec.vehicles)} vehicles would need ports beyond 65535")
     if args.truth:
         spec = replace(spec, truth_path=args.truth)
     sink = None if args.quiet else (lambda line: print(line, flush=True))

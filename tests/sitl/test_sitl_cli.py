@@ -151,8 +151,12 @@ def test_missing_file_and_bad_arguments(tmp_path):
     assert proc.returncode == 2 and "no such file" in err and len(err.strip().splitlines()) == 1
     cfg = tmp_path / "ok.yaml"
     cfg.write_text('vehicles:\n  a: {sysid: 1, mavlink: "udpout:127.0.0.1:14560", rigid_body: a}\nsitl: {natnet: false}\n')
-    for args in (["--speed", "0"], ["--duration", "-1"], ["--port-base", "70000"]):
-        proc = swarm("sitl", cfg, *args)
+    two = tmp_path / "two.yaml"
+    two.write_text('vehicles:\n  a: {sysid: 1, mavlink: "udpout:127.0.0.1:14560", rigid_body: a}\n'
+                   '  b: {sysid: 2, mavlink: "udpout:127.0.0.1:14561", rigid_body: b}\nsitl: {natnet: false}\n')
+    for c, args in ((cfg, ["--speed", "0"]), (cfg, ["--duration", "-1"]), (cfg, ["--port-base", "70000"]),
+                    (two, ["--port-base", "65535"])):
+        proc = swarm("sitl", c, *args)
         _, err = proc.communicate(timeout=20)
         assert proc.returncode == 1 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, (args, err)
 
