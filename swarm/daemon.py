@@ -830,8 +830,11 @@ class FlightDaemon:
         if np.any(age > self.lim.mocap_land_timeout):
             names = [self.f.ids[k] for k in np.flatnonzero(age > self.lim.mocap_land_timeout)]
             raise Abort(f"mocap lost rigid body(ies) of {', '.join(names)} for {self.lim.mocap_land_timeout:g} s")
-        brake = lost.copy()
-        if self.phase == "formation":  # the followers that see a lost body brake too, and freeze
+        # brake only where the daemon flies the vehicles by velocity: in takeoff / hover / fix_frames they
+        # hold (or climb) on their own, and a hold target would cut a takeoff short
+        steering = self.phase in ("goto_start", "formation", "dry_run")
+        brake = lost & steering
+        if self.phase in ("formation", "dry_run"):  # the followers that see a lost body brake too, and freeze
             obs, nbr, _ = self.f.directed_follower_edges()
             for i, j in zip(obs, nbr):
                 if lost[j]:

@@ -3,9 +3,9 @@ over real sockets), asserted from the run directory and from the SITL's truth.
 
 Times: the SITL's fault windows (occlusions, link outages) are in SITL time (its vehicles boot at
 t = 0); the run directory is in the run clock; `run_to_sitl` maps one to the other from the
-vehicles' boot times the daemon records.  With `--speed 8` the SITL reaches the formation phase at
-SITL t = 23..28 s (measured; a wall second of process start-up is 8 SITL seconds), so faults at
-SITL t = 36 s fall inside a 24 s formation phase; each test checks that they did.
+vehicles' boot times the daemon records (exact: from SYSTEM_TIME).  At `--speed 6` the SITL reaches
+the formation phase at SITL t = 20..27 s (measured; a wall second of process start-up is 6 SITL
+seconds), so faults at SITL t = 36 s fall inside a 24 s formation phase; each test checks that they did.
 """
 from __future__ import annotations
 
@@ -20,7 +20,6 @@ pytest.importorskip("motioncapture")
 
 TRI = "experiment_triangle_2d"
 SPEED = 6.0
-MOCAP_SPEED = 5.0
 FLIGHT = {"duration": 24.0, "hover_time": 1.0}
 T_FAULT = 36.0  # SITL s
 
@@ -46,11 +45,12 @@ def test_mocap_loss_of_one_body_brakes_it_and_its_observers_freezes_their_estima
     hold; leader 2 (who sees nobody) does not; follower 3's estimate is frozen over the brake; both
     are released when the body is back and the flight ends normally."""
     occ0, occ1 = T_FAULT, T_FAULT + 1.5
-    f = fly(tmp_path, TRI, _occlusion(occ0, occ1), speed=MOCAP_SPEED)
+    f = fly(tmp_path, TRI, _occlusion(occ0, occ1), speed=SPEED)
     assert f.returncode == 0, f.stdout + f.stderr
     s, ev, tr = f.summary, f.events, f.truth
     off = run_to_sitl(ev)
     t_form, t_land = formation_window(ev)
+    print(f"formation phase at SITL t = {t_form + off:.1f}..{t_land + off:.1f} s")
     assert t_form + off < occ0 - 1.0 and occ1 + 1.0 < t_land + off, "the occlusion must fall in the formation phase"
     assert s["status"] == "ok" and s["failsafes"] == [] and s["vehicles_armed_at_end"] == []
     # (a stream-wide gap elsewhere, a scheduling hiccup, would brake everyone briefly: only the window counts)
@@ -99,7 +99,7 @@ def test_mocap_loss_of_one_body_brakes_it_and_its_observers_freezes_their_estima
 
 def test_mocap_loss_beyond_the_land_timeout_lands_all(tmp_path):
     occ0, occ1 = T_FAULT, T_FAULT + 4.0  # 4 s > limits.mocap_land_timeout (2.5 s)
-    f = fly(tmp_path, TRI, _occlusion(occ0, occ1), speed=MOCAP_SPEED)
+    f = fly(tmp_path, TRI, _occlusion(occ0, occ1), speed=SPEED)
     assert f.returncode == 1, f.stdout + f.stderr
     s, ev, tr = f.summary, f.events, f.truth
     off = run_to_sitl(ev)

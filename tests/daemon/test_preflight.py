@@ -1,0 +1,84 @@
+"""Pre-flight refusals of `swarm run` against the SITL (issue 5 section 2): each a clear one-line
+error naming the vehicles, a non-zero exit, and nothing armed (the SITL's truth)."""
+from __future__ import annotations
+
+import pytest
+import yaml
+
+from daemon_helpers import Sitl, free_udp_block, swarm_run
+from failsafe_helpers import Truth, events_of, prepare, read_events
+
+pytest.importorskip("motioncapture")
+
+TRI = "experiment_triangle_2d"
+
+
+def _variant(cfg, path, edit):
+    doc = yaml.safe_load(cfg.read_text())
+    edit(doc)
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def _refused(res, out):
+    assert res.returncode == 1, res.stdout + res.stderr  # a refusal (2 is for an invalid config)
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("swarm run: error: "), res.stderr
+    assert events_of(read_events(out), "refused")
+    return lines[0]
+
+
+def test_swapped_rigid_bodies_and_a_missing_vehicle_are_refused_before_anything_is_armed(tmp_path):
+    """One SITL (the real rigid bodies cf1, cf2, cf3); two daemons with a wrong config each: vehicles 1
+    and 2 with their rigid bodies swapped (their attitudes disagree with the poses by 90 deg), and
+    vehicle 3 at a port where nothing answers."""
+    f = prepare(tmp_path, TRI, {"flight": {"connect_timeout": 2.0}})
+
+    def swap(doc):
+        v = doc["vehicles"]
+        v[1]["rigid_body"], v[2]["rigid_body"] = v[2]["rigid_body"], v[1]["rigid_body"]
+
+    def missing(doc):
+        doc["vehicles"][3]["mavlink"] = f"udpout:127.0.0.1:{dead}"
+
+    swapped = _variant(f.cfg, tmp_path / "swapped.yaml", swap)
+    with Sitl(f.cfg, speed=4.0, extra=["--truth", str(f.truth_path)], log=tmp_path / "sitl.log"):
+        dead = free_udp_block(1)  # nothing listens there (the SITL's ports are bound by now)
+        lost = _variant(f.cfg, tmp_path / "missing.yaml", missing)
+        r1 = swarm_run(swapped, tmp_path / "swapped", timeout=60)
+        r2 = swarm_run(lost, tmp_path / "missing", timeout=60)
+    line = _refused(r1, tmp_path / "swapped")
+    print(line)
+    assert "pre-flight" in line and "vehicle 1" in line and "vehicle 2" in line and "vehicle 3" not in line
+    assert "rigid body cf2" in line and "rigid body cf1" in line and "swapped rigid bodies" in line
+    line = _refused(r2, tmp_path / "missing")
+    print(line)
+    assert f"no heartbeat within 2 s from vehicle(s) 3 (udpout:127.0.0.1:{dead})" in line
+    assert "nothing was armed" in line and "vehicle(s) 1" not in line
+    tr = Truth(f.truth_path)
+    for a in tr.names:
+        assert not tr.ever_armed(a) and set(tr.mode[a]) == {"STABILIZE"}, a
+    s = __import__("json").loads((tmp_path / "swapped" / "summary.json").read_text())
+    assert s["status"].startswith("refused: pre-flight") and s["vehicles_armed_at_end"] == []
+
+
+def test_low_battery_and_bad_start_positions_are_refused_before_takeoff(tmp_path):
+    """A 4 % cell (3.2 V on the ground, below limits.low_battery_voltage 3.3 V), and start positions
+    closer than limits.min_separation / outside the geofence: refused, nothing armed."""
+    f = prepare(tmp_path, TRI, {"sitl": {"battery": {"remaining": 4.0}}})
+
+    def starts(doc):
+        doc["flight"]["start_positions"] = {1: [0.0, 0.0, 1.0], 2: [0.1, 0.0, 1.0], 3: [0.5, 3.0, 1.0]}
+
+    close = _variant(f.cfg, tmp_path / "close.yaml", starts)
+    with Sitl(f.cfg, speed=4.0, extra=["--truth", str(f.truth_path)], log=tmp_path / "sitl.log"):
+        r = swarm_run(close, tmp_path / "run", timeout=60)
+    line = _refused(r, tmp_path / "run")
+    print(line)
+    for a in ("1", "2", "3"):
+        assert f"vehicle {a}: battery 3." in line and "below limits.low_battery_voltage 3.3 V" in line
+    assert "start positions of vehicles 1 and 2 are 0.100 m apart (limits.min_separation 0.2 m)" in line
+    assert "start position of vehicle 3 [0.5, 3.0, 1.0] lies outside limits.geofence" in line
+    tr = Truth(f.truth_path)
+    for a in tr.names:
+        assert not tr.ever_armed(a), a
