@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
 
 from daemon_helpers import Sitl
-from failsafe_helpers import (
-    SitlTime, Truth, assert_all_down, events_of, first_t, fly, prepare, read_events, read_tlog, run_to_sitl,
-)
+from failsafe_helpers import assert_all_down, events_of, first_t, fly, prepare, read_tlog, run_to_sitl
 
 pytest.importorskip("motioncapture")
 
@@ -39,9 +38,7 @@ def _in_process(tmp_path, inject, speed=6.0, tag="run"):
             d.run()
         except Exception as e:  # noqa: BLE001 - the test looks at it
             raised = e
-        import time
-
-        time.sleep(0.3)
+        time.sleep(0.3)  # a few more truth rows
     return f, d, raised
 
 

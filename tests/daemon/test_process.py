@@ -6,19 +6,19 @@ processes over real sockets; outcomes from the run directory and from the SITL's
 from __future__ import annotations
 
 import csv
-import json
 import os
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
 
 from daemon_helpers import ROOT, Sitl
 from failsafe_helpers import (
-    SitlTime, Truth, assert_all_down, events_of, first_t, fly, prepare, read_events, read_tlog, run_to_sitl,
-    start_run, wait_for_event, wait_truth,
+    Truth, assert_all_down, events_of, first_t, fly, prepare, read_events, run_to_sitl, start_run, wait_for_event,
+    wait_truth,
 )
 
 pytest.importorskip("motioncapture")
@@ -58,16 +58,13 @@ def _finish(proc, sitl, timeout=60):
 def _fell(tr: Truth, t_stop: float) -> None:
     """Every vehicle disarmed in the air at t_stop (motors off) and then fell to the floor."""
     for a in tr.names:
-        i = tr.at(t_stop)
         t_dis = tr.disarm_time(a, after=t_stop - 1.0)
         assert t_dis is not None, a
         j = tr.at(t_dis)
         assert tr.pos[a][j, 2] > 0.5, (a, tr.pos[a][j, 2])  # disarmed at flight height, not landed
-        assert tr.mode[a][j] != "LAND" or tr.pos[a][j, 2] > 0.5
         vz = tr.vel[a][tr.window(t_dis, t_dis + 1.0), 2].min()
         assert vz < -2.0, (a, vz)  # free fall (a LAND descends at 0.5 m/s)
         assert tr.pos[a][-1, 2] < 0.05 and not tr.armed[a][-1], a
-        del i
 
 
 def test_ctrl_c_lands_all(tmp_path):
@@ -121,9 +118,6 @@ def test_swarm_estop_from_another_process_stops_all(tmp_path):
 
 def test_kill_9_vehicles_stop_by_guid_timeout_land_by_gcs_failsafe_and_the_recording_is_readable(tmp_path):
     f, sitl, proc = _formation(tmp_path)
-    wait_truth(f.truth_path, lambda tr: True)
-    import time
-
     time.sleep(1.0)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
@@ -133,7 +127,8 @@ def test_kill_9_vehicles_stop_by_guid_timeout_land_by_gcs_failsafe_and_the_recor
     finally:
         sitl.stop()
     tr = f.truth
-    events = {a: dict((text, t) for t, text in reversed(f_events(sitl, a))) for a in tr.names}
+    f.sitl_lines = sitl.lines
+    events = {a: dict((text, t) for t, text in reversed(f.sitl_events(a))) for a in tr.names}
     for a in tr.names:
         ev = events[a]
         assert "GUID_TIMEOUT: velocity target zeroed" in ev and "GCS failsafe" in ev, (a, ev)
@@ -173,18 +168,6 @@ def test_kill_9_vehicles_stop_by_guid_timeout_land_by_gcs_failsafe_and_the_recor
                         str(out / "session.tlog")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.count("SET_POSITION_TARGET_LOCAL_NED") > 100 and r.stdout.count("HEARTBEAT") > 10
-
-
-def f_events(sitl: Sitl, vehicle: str) -> list[tuple[float, str]]:
-    out = []
-    for line in sitl.lines:
-        parts = line.strip().split(" ", 2)
-        if len(parts) == 3 and parts[1] == f"{vehicle}:":
-            try:
-                out.append((float(parts[0]), parts[2]))
-            except ValueError:
-                pass
-    return out
 
 
 def _err_curve(f):
