@@ -33,7 +33,8 @@ from swarm.demo import free_udp_block  # noqa: E402
 def grid_deployment(n: int, out: Path, duration: float) -> Path:
     side = math.ceil(math.sqrt(n))
     spacing = 0.6
-    shape = {k + 1: [float(k % side) * spacing, float(k // side) * spacing] for k in range(n)}
+    jit = np.random.default_rng(1).uniform(-0.05, 0.05, (n, 2))  # generic positions: a collinear grid is not rigid
+    shape = {k + 1: [float(k % side * spacing + jit[k, 0]), float(k // side * spacing + jit[k, 1])] for k in range(n)}
     edges = [[1, 2]]
     pts = np.array([shape[k + 1] for k in range(n)])
     for k in range(2, n):
@@ -42,8 +43,8 @@ def grid_deployment(n: int, out: Path, duration: float) -> Path:
             edges.append([int(j) + 1, k + 1])
     base = free_udp_block(n + 2)
     rng = np.random.default_rng(0)
-    start = {a: [p[0] + (0.08 * rng.standard_normal() if a > 2 else 0.0),
-                 p[1] + (0.08 * rng.standard_normal() if a > 2 else 0.0), 1.0] for a, p in shape.items()}
+    start = {a: [float(p[0] + (0.08 * rng.standard_normal() if a > 2 else 0.0)),
+                 float(p[1] + (0.08 * rng.standard_normal() if a > 2 else 0.0)), 1.0] for a, p in shape.items()}
     doc = {
         "name": f"bench_grid_{n}",
         "formation": {"dimension": 2, "rho": 0.15, "agents": list(shape), "leaders": [1, 2], "edges": edges,
@@ -71,10 +72,14 @@ def run_one(n: int, duration: float, speed: float) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix=f"bench_lat_{n}_"))
     cfg = grid_deployment(n, tmp, duration)
     sitl = subprocess.Popen([sys.executable, "-m", "swarm", "sitl", str(cfg), "--speed", str(speed), "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=ROOT)
+                            stdout=subprocess.PIPE, text=True, cwd=ROOT)
     try:
-        while not sitl.stdout.readline().startswith("sitl: running"):
-            pass
+        while True:
+            line = sitl.stdout.readline()
+            if not line:
+                raise SystemExit(f"swarm sitl exited ({sitl.wait()}) for {cfg}")
+            if line.startswith("sitl: running"):
+                break
         d = FlightDaemon(load_scenario(cfg), tmp / "run", status=False)
         summary = d.run()
         lat = np.array(d.latencies)

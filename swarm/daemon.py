@@ -114,6 +114,9 @@ class FlightDaemon:
         self._body_names = [self.mocap_cfg.bodies[a] for a in self.f.ids]
         self.health = MocapHealth([str(a) for a in self.f.ids], max_speed=self.mocap_cfg.max_speed)
         self.frames = 0
+        self._pending_mocap: list[tuple] = []
+        self._pending_law: tuple | None = None
+        self.skipped_frames = 0  # frames only recorded: a newer one was already waiting (the law runs on the newest)
         self._timers: dict[str, float] = {}
         self.controller: FormationController | None = None
         self.latencies: list[float] = []  # ms from the frame's receipt in this process to the last setpoint sent
@@ -219,7 +222,8 @@ class FlightDaemon:
     def _pump(self, timeout: float = 0.0) -> None:
         """Handle every input for about ``timeout`` wall seconds (at least one pass)."""
         deadline = time.monotonic() + timeout
-        fds = [v.link.fileno() for v in self.vehicles if v.link.fileno() is not None]
+        by_fd = {v.link.fileno(): v.link for v in self.vehicles if v.link.fileno() is not None}
+        fds = list(by_fd)
         src_fd = self._src.fileno() if self._src is not None else None
         if src_fd is not None:
             fds.append(src_fd)
@@ -230,12 +234,25 @@ class FlightDaemon:
                 ready = select.select(fds, [], [], wait)[0] if fds else []
             except InterruptedError:
                 ready = []
-            wall = time.monotonic()
-            for v in self.vehicles:
-                v.link.poll(wall)
+            # mocap first: a frame waits for nothing but the frames before it
             if src_fd is not None and src_fd in ready:
-                for fr in self._src.poll():
-                    self._on_frame(fr)
+                c0 = time.thread_time()
+                frames = self._src.poll()
+                for k, fr in enumerate(frames):  # a backlog: all are recorded, the law runs on the newest
+                    self._on_frame(fr, latest=k == len(frames) - 1)
+                law_ran = self._pending_law is not None
+                self._flush_records()  # after the setpoints are out
+                if law_ran:
+                    self.cpu.append(time.thread_time() - c0)
+            wall = time.monotonic()
+            if self._due("poll_all", 0.2):  # links without a descriptor (serial, tcp) and anything buffered
+                for v in self.vehicles:
+                    v.link.poll(wall)
+            else:  # only the sockets that have data: 100 idle recv attempts cost a millisecond
+                for fd in ready:
+                    link = by_fd.get(fd)
+                    if link is not None:
+                        link.poll(wall)
             self._periodic()
             self.rec.tlog.flush()
             if self.interrupts == 1 and not self.landing:
@@ -267,11 +284,10 @@ class FlightDaemon:
                                        f"{'armed' if mode[1] else 'disarmed'}")
             link._last_mode = mode
 
-    def _on_frame(self, fr) -> None:
+    def _on_frame(self, fr, latest: bool = True) -> None:
         """One mocap frame: update the poses; in the formation phase run the law and send setpoints
         first, record afterwards (the latency is to the last setpoint datagram)."""
         t_arrival = getattr(fr, "received", None) or time.perf_counter()
-        c0 = time.thread_time()
         t = self.clock.at(fr.t) if self.clock.ready else 0.0
         n = self.f.n
         pos = np.full((n, 3), np.nan)
@@ -291,7 +307,9 @@ class FlightDaemon:
         self._vref_t[upd], self._vref_p[upd] = t, pos[upd]
         self.frames += 1
         self._last_frame_wall = time.monotonic()
-        if self.phase == "formation":
+        if not latest:
+            self.skipped_frames += 1
+        elif self.phase == "formation":
             self._formation_step(t, t_arrival, fr.t)
         elif self.phase == "goto_start":
             self._goto_step(t)
@@ -300,9 +318,23 @@ class FlightDaemon:
                 if v.braking:
                     self._send_hold(v, min(max(t - self._brake_t, 0.0), 0.1))
             self._brake_t = t
-        self.rec.mocap(t, fr.t, pos, quat, valid)
-        if self.phase == "formation":
-            self.cpu.append(time.thread_time() - c0)
+        self._pending_mocap.append((t, fr.t, pos, quat, valid))
+
+    def _flush_records(self) -> None:
+        """Write what the last batch of frames produced (mocap rows in order, then the law's rows)."""
+        for row in self._pending_mocap:
+            self.rec.mocap(*row)
+        self._pending_mocap.clear()
+        if self._pending_law is not None:
+            t, dt, pos, freeze, u, w_hat, sp, braking, latency = self._pending_law
+            self._pending_law = None
+            f = self.f
+            self.rec.law_row(t, dt, pos, freeze, u)
+            err = f_of_positions(pos, f.edges, f.rho) - f.f_star
+            self.err_t.append(t)
+            self.err_norm.append(float(np.linalg.norm(err)))
+            self.rec.timeseries_row(t, pos, err, w_hat, u, sp, braking, latency)
+        self.rec.tlog.flush()
 
     def _periodic(self) -> None:
         # the GCS heartbeat: 1 Hz of the run clock (5 Hz of wall time until the SITL's clock is known)
@@ -370,8 +402,9 @@ class FlightDaemon:
         if missing:
             raise UserError(f"no heartbeat within {self.fc.connect_timeout:g} s from vehicle(s) {', '.join(missing)}; "
                             "nothing was armed")
-        for v in self.vehicles:  # the streams the daemon uses
-            for msg_id, hz in ((mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 10.0), (mavlink.MAVLINK_MSG_ID_ATTITUDE, 20.0),
+        for k, v in enumerate(self.vehicles):  # the streams the daemon uses (the clock needs SYSTEM_TIME from a few)
+            for msg_id, hz in ((mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 10.0 if k < 3 else 1.0),
+                               (mavlink.MAVLINK_MSG_ID_ATTITUDE, 10.0),
                                (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0),
                                (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0), (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0)):
                 v.link.set_interval(msg_id, hz)
@@ -794,19 +827,14 @@ class FlightDaemon:
         for v in self.vehicles:
             if not v.braking:
                 v.last_sp = vn[v.k]
-        # recording (after the setpoints are out)
-        self.rec.law_row(t, dt, self.pos, freeze, u)
-        err = f_of_positions(self.pos, f.edges, f.rho) - f.f_star
-        self.err_t.append(t)
-        self.err_norm.append(float(np.linalg.norm(err)))
         self.u_last = u
         speeds = np.linalg.norm(self.vel, axis=1)
         for v in self.vehicles:
             if speeds[v.k] > v.max_speed:
                 v.max_speed = float(speeds[v.k])
         sp = np.array([v.last_sp for v in self.vehicles])
-        self.rec.timeseries_row(t, self.pos, err, self.controller.w_hat, u, sp, braking, latency)
-        self.rec.tlog.flush()
+        # recorded by _flush_records once the whole batch is handled (the setpoints are out already)
+        self._pending_law = (t, dt, self.pos.copy(), freeze, u, self.controller.w_hat.copy(), sp, braking, latency)
 
     # ------------------------------------------------------------------ failsafes
     def _check_failsafes(self, now: float) -> None:
@@ -1030,6 +1058,7 @@ class FlightDaemon:
             "clock_rate": self.clock.rate,
             "frames": self.frames,
             "formation_frames": int(t.size),
+            "frames_skipped_by_law": self.skipped_frames,
             "formation_duration_s": float(t[-1]) if t.size else 0.0,
             "error_norm_initial": float(norm[0]) if norm.size else None,
             "error_norm_final": float(norm[-1]) if norm.size else None,
