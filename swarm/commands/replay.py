@@ -25,6 +25,11 @@ def run(args) -> int:
     from swarm.replay import replay, write_replay
     from swarm.run_replay import is_run_dir
 
+    import json
+
+    import numpy as np
+
+    frames = None
     src = Path(args.source)
     if is_run_dir(src) and args.scenario is None:
         return _replay_run_dir(src, Path(args.out))
@@ -41,10 +46,13 @@ def run(args) -> int:
         if not is_run_dir(src):
             raise UserError(f"{src}: not a run directory of `swarm run` (no mocap.csv / config.yaml)")
         source = RecordingSource(src, mocap.bodies)
+        if (src / "local_frames.json").exists():  # the frames the daemon fixed for each agent
+            rec = json.loads((src / "local_frames.json").read_text())
+            frames = {a: np.asarray(v["q_local_to_world"], float) for a, v in rec.items()}
     else:
         source = MotiveCsvSource(src, mocap.bodies, up_axis=mocap.up_axis, units=mocap.units,
                                  euler_order=mocap.euler_order)
-    res = replay(s, source, mocap.bodies, max_speed=mocap.max_speed)
+    res = replay(s, source, mocap.bodies, local_frames=frames, max_speed=mocap.max_speed)
     summary = write_replay(Path(args.out), s, res, str(src))
     print(
         f"{s.name}: replayed {summary['frames']} frames of {src.name} ({summary['frames_all_tracked']} with every "
@@ -54,25 +62,40 @@ def run(args) -> int:
 
 
 def _replay_run_dir(src: Path, out: Path) -> int:
-    """Re-run the law on what it consumed in flight; compare with the logged commands."""
+    """Re-run the law on what it consumed in flight; compare with the logged commands. Writes
+    timeseries.csv (the core columns, then the replayed setpoints and the logged commands, full
+    precision) and summary.json."""
     import csv
     import json
 
+    import numpy as np
+
+    from swarm.formation import f_of_positions
+    from swarm.output import timeseries_header
     from swarm.run_replay import replay_run
 
     r = replay_run(src)
     f = r.scenario.formation
     fol = [f.ids[i] for i in f.followers]
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "setpoints.csv", "w", newline="") as fh:
+    header = timeseries_header(r.scenario) + [f"sp_{a}_{c}" for a in fol for c in "xyz"] \
+        + [f"logged_u_{a}_{c}" for a in fol for c in "xyz"]
+    norms = []
+    with open(out / "timeseries.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["t"] + [f"u_{a}_{c}" for a in fol for c in "xyz"] + [f"logged_u_{a}_{c}" for a in fol for c in "xyz"]
-                   + [f"what_{a}_{c}" for a in fol for c in "xyz"])
+        w.writerow(header)
         for k in range(len(r.t)):
-            w.writerow([repr(float(r.t[k]))] + [repr(float(x)) for x in r.u[k].reshape(-1)]
-                       + [repr(float(x)) for x in r.u_logged[k].reshape(-1)] + [repr(float(x)) for x in r.w_hat[k].reshape(-1)])
-    summary = {"source": str(src), "frames": int(len(r.t)), "identical": r.identical, "max_abs_diff": r.max_abs_diff}
+            err = f_of_positions(r.positions[k], f.edges, f.rho) - f.f_star
+            norms.append(float(np.linalg.norm(err)))
+            sp = np.where(r.freeze[k][:, None], np.nan, r.u[k])  # braking followers held position instead
+            vals = [r.t[k], *r.positions[k].reshape(-1), *err, *r.w_hat[k].reshape(-1), *r.u[k].reshape(-1),
+                    *sp.reshape(-1), *r.u_logged[k].reshape(-1)]
+            w.writerow(["" if not np.isfinite(x) else repr(float(x)) for x in vals])
+    summary = {"name": r.scenario.name, "source": str(src), "frames": int(len(r.t)), "identical": r.identical,
+               "max_abs_diff": r.max_abs_diff, "dimension": f.dimension,
+               "error_norm_initial": norms[0] if norms else None, "error_norm_final": norms[-1] if norms else None,
+               "w_hat_final": {a: r.w_hat[-1, k].tolist() for k, a in enumerate(fol)} if len(r.t) else None}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     verdict = "identical to the logged setpoints" if r.identical else f"differ by up to {r.max_abs_diff:.3g} m/s"
-    print(f"{r.scenario.name}: replayed {len(r.t)} law steps of {src}: commands {verdict}; wrote {out}/setpoints.csv")
+    print(f"{r.scenario.name}: replayed {len(r.t)} law steps of {src}: commands {verdict}; wrote {out}/timeseries.csv")
     return 0 if r.identical else 1
