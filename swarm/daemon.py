@@ -1032,13 +1032,15 @@ class FlightDaemon:
         norm = self.err_norm[-1] if self.err_norm else float("nan")
         lines = [f"t={now:7.2f} phase={self.phase:<10} |e|={norm:.4f} frames={self.frames}"]
         ur = {i: r for r, i in enumerate(f.followers)}
+        err = f_of_positions(self.pos, f.edges, f.rho) - f.f_star
         for v in self.vehicles:
             s = v.link.state
             link_age = (wall - s.heartbeat_t) if s.heartbeat_t else float("nan")
             u = np.linalg.norm(self.u_last[ur[v.k]]) if v.k in ur else np.linalg.norm(v.last_sp)
+            mine = (f.edges[:, 0] == v.k) | (f.edges[:, 1] == v.k)  # its edges' errors: its local error norm
             lines.append(f"  {v.agent:>4} {MODE_NAMES.get(s.mode, s.mode)!s:<9} {'ARMED' if s.armed else 'disarmed':<8}"
                          f" link {link_age:5.2f}s mocap {now - self.seen[v.k]:5.2f}s |u| {u:5.3f}"
-                         f"{' BRAKE' if v.braking else ''}")
+                         f" |e_i| {float(np.linalg.norm(err[mine])):6.4f}{' BRAKE' if v.braking else ''}")
         if sys.stdout.isatty():
             print("\x1b[2J\x1b[H" + "\n".join(lines), flush=True)
         elif self._due("status_line", 5.0):
