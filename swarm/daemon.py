@@ -101,6 +101,7 @@ class FlightDaemon:
         self.phase = "init"
         self.failsafes: list[dict[str, Any]] = []
         self.interrupts = 0
+        self._interrupt_name = "Ctrl-C"
         self.landing = False
         self._src = mocap_source
         self.vehicles: list[Vehicle] = []
@@ -139,7 +140,9 @@ class FlightDaemon:
     # ================================================================== entry point
     def run(self) -> dict[str, Any]:
         old = signal.getsignal(signal.SIGINT)
+        old_term = signal.getsignal(signal.SIGTERM)
         signal.signal(signal.SIGINT, self._on_sigint)
+        signal.signal(signal.SIGTERM, self._on_sigterm)  # `kill`, systemd stop: land all, as a first Ctrl-C
         self.status = "ok"
         try:
             try:
@@ -151,6 +154,7 @@ class FlightDaemon:
                 raise
         finally:
             signal.signal(signal.SIGINT, old)
+            signal.signal(signal.SIGTERM, old_term)
             self._finish(self.status)
         return self.summary
 
@@ -200,6 +204,12 @@ class FlightDaemon:
                 v.link.disarm(force=True)
                 v.link.command(mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 1)
             raise KeyboardInterrupt
+
+    def _on_sigterm(self, signum, frame) -> None:
+        """SIGTERM: land all (the event loop raises Abort); it never escalates to a motor stop."""
+        if self.interrupts == 0:
+            self.interrupts = 1
+            self._interrupt_name = "SIGTERM"
 
     def now(self) -> float:
         return self.clock.now()
@@ -256,7 +266,7 @@ class FlightDaemon:
             self._periodic()
             self.rec.tlog.flush()
             if self.interrupts == 1 and not self.landing:
-                raise Abort("Ctrl-C: land all")
+                raise Abort(f"{self._interrupt_name}: land all")
             if time.monotonic() >= deadline:
                 return
 

@@ -67,15 +67,16 @@ def _fell(tr: Truth, t_stop: float) -> None:
         assert tr.pos[a][-1, 2] < 0.05 and not tr.armed[a][-1], a
 
 
-def test_ctrl_c_lands_all(tmp_path):
+@pytest.mark.parametrize("sig, name", [(signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM")])
+def test_ctrl_c_or_sigterm_lands_all(tmp_path, sig, name):
     f, sitl, proc = _formation(tmp_path)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     rc = _finish(proc, sitl)
     assert rc == 1
     s, ev, tr = f.summary, f.events, f.truth
-    assert s["status"] == "aborted: Ctrl-C: land all", s["status"]
+    assert s["status"] == f"aborted: {name}: land all", s["status"]
     off = run_to_sitl(ev)
-    t_land = first_t(ev, "phase", "land all (Ctrl-C") + off
+    t_land = first_t(ev, "phase", f"land all ({name}") + off
     for a in tr.names:
         assert tr.mode[a][tr.at(t_land + 1.0)] == "LAND", a
         t_dis = tr.disarm_time(a, after=t_land)
