@@ -37,6 +37,7 @@ class WallClock:
         return True
 
     settled = ready
+    last_sample_wall = None
 
     @property
     def rate(self) -> float:
@@ -56,7 +57,7 @@ class SimClock:
 
     kind = "sim"
 
-    def __init__(self, window_s: float = 5.0, min_span_s: float = 0.5, offset_s: float = 1.0):
+    def __init__(self, window_s: float = 5.0, min_span_s: float = 0.5, offset_s: float = 1.0, max_ahead_s: float = 0.3):
         self.samples: deque[tuple[float, float]] = deque()
         self.sim0: float | None = None
         self.K = 1.0
@@ -64,6 +65,7 @@ class SimClock:
         self.window_s = window_s
         self.min_span_s = min_span_s
         self.offset_s = offset_s
+        self.max_ahead_s = max_ahead_s
 
     def sample(self, sim_s: float, wall: float) -> None:
         if self.sim0 is None:
@@ -99,7 +101,18 @@ class SimClock:
         return self.a + self.K * wall
 
     def now(self) -> float:
-        return self.at(time.monotonic())
+        """Simulated now: extrapolated from the newest sample, by at most ``max_ahead_s`` simulated
+        seconds, so a SITL that stalls (a loaded machine) stops this clock too instead of making
+        every timeout in the ground station trip."""
+        w = time.monotonic()
+        if not self.samples:
+            return self.at(w)
+        w_last = self.samples[-1][1]
+        return min(self.at(w), self.at(w_last) + self.max_ahead_s)
+
+    @property
+    def last_sample_wall(self) -> float | None:
+        return self.samples[-1][1] if self.samples else None
 
     def wall_interval(self, run_seconds: float) -> float:
         return run_seconds / self.K

@@ -851,9 +851,14 @@ class FlightDaemon:
         if self.landing:
             return
         wall = time.monotonic()
+        last = self.clock.last_sample_wall
+        if last is not None and wall - last > max(3.0, self.lim.link_timeout):  # the SITL's clock stopped
+            raise Abort(f"no SYSTEM_TIME from any vehicle for {wall - last:.1f} s (wall): every link is lost")
         for v in self.vehicles:
             hb = v.link.state.heartbeat_t
-            if hb is None or self.clock.rate * (wall - hb) > self.lim.link_timeout:
+            # age in the run clock, which stops with a stalled SITL (SimClock.now), so only this link's
+            # own silence counts
+            if hb is None or now - self.clock.at(hb) > self.lim.link_timeout:
                 raise Abort(f"link to vehicle {v.agent} lost (no heartbeat for {self.lim.link_timeout:g} s): "
                             "landing the others; it lands by its GCS failsafe", exclude=(v.k,))
             if not v.link.state.armed and self.phase in ("hover", "fix_frames", "goto_start", "formation") \

@@ -3,6 +3,8 @@
 RTL, emergency stops.  Times are simulated; the SITL runs at 10x or as fast as it can."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
@@ -66,6 +68,7 @@ def test_gcs_failsafe_lands_after_fs_gcs_timeout():
             assert sw.t < last_hb + 5.0, "no GCS failsafe"
         fs_t = events(sw, "GCS failsafe")[0]
         assert fs_t - last_hb == pytest.approx(2.0, abs=0.02)
+        time.sleep(0.05)  # the SITL thread sets the flag, then the mode, within one tick: let it finish
         assert face.mode == LAND
         assert other.wait("HEARTBEAT").system_status == M.MAV_STATE_CRITICAL
         while face.armed:
