@@ -27,7 +27,7 @@ from .spec import SitlSpec
 from .vehicles import VehicleBank
 
 CONTROL_DT = 0.01  # s: the faces' tick (the firmware's 100 Hz position-loop rate)
-MAX_LAG = 1.0  # wall s: a paced SITL catches up a lag up to this (load jitter: sim stays K x wall + const);
+MAX_LAG = 0.25  # wall s: a paced SITL catches up a lag up to this (load jitter: sim stays K x wall + const);
 # a longer stall (suspend, debugger) is forgiven instead of being followed by a flat-out burst
 
 
@@ -52,6 +52,10 @@ class SitlSwarm:
             physics_rate_hz=spec.physics_rate_hz, initial_positions=starts,
             initial_yaw=np.array([v.start_yaw for v in spec.vehicles]), seed=spec.seed,
         )
+        # one physics step now compiles the numba kernels (seconds on a cold cache) before anything is
+        # paced or served: a compile inside the paced loop would be followed by a burst of simulated time
+        # that ground stations see as a time warp. Simulated time starts one step (1 ms) later.
+        self.bank.step(1)
         if spec.battery_remaining < 100.0:
             cap_c = self.bank.ap[:, K.A_CAP] * 3600.0
             self.bank.bat[:, K.B_QUSED] = cap_c * (1.0 - spec.battery_remaining / 100.0)
