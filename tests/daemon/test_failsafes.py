@@ -31,8 +31,12 @@ MOCAP_LIMITS = {"mocap_timeout": 0.5, "mocap_land_timeout": 2.5}
 
 
 def _occlusion(frm, to, body="cf1"):
+    # mean wind and the follower's bias stay (they are what a hold must resist); the turbulence goes, so
+    # the hold bounds below measure the brake, not a gust (with sigma 0.1 m/s a 10 s-correlated gust
+    # once pushed a held vehicle to 0.09 m/s on CI)
     return {"flight": FLIGHT, "limits": MOCAP_LIMITS,
-            "sitl": {"natnet": {"occlusions": [{"body": body, "from": frm, "to": to}]}}}
+            "sitl": {"natnet": {"occlusions": [{"body": body, "from": frm, "to": to}]},
+                     "wind": {"mean": [0.3, 0.1, 0.0], "sigma": [0.0, 0.0, 0.0]}}}
 
 
 def _in(events, t0, t1, off):
