@@ -69,7 +69,6 @@ class SitlSwarm:
         self.events: list[tuple[float, str, str]] = []
         self.recorder: Callable[[str, object, object], None] | None = None
         self._update_attitude()
-        rng = np.random.default_rng([spec.seed, 7])
         self.faces: list[MavlinkVehicle] = []
         try:
             for k, vs in enumerate(spec.vehicles):

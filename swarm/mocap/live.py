@@ -22,7 +22,6 @@ quaternion rotating body axes to world). ``up_axis`` says what the system stream
 from __future__ import annotations
 
 import json
-import math
 import os
 import select
 import subprocess
