@@ -41,18 +41,24 @@ def free_udp_block(n: int, start: int = 24560) -> int:
     raise UserError("no block of free UDP ports on 127.0.0.1")
 
 
-def demo_deployment(out: Path, config: Path = DEMO_CONFIG, duration: float | None = None) -> Path:
-    """A copy of the demo config with free MAVLink ports and NatNet command port, in ``out``."""
-    doc = yaml.safe_load(config.read_text())
+def on_free_ports(doc: dict) -> dict:
+    """A deployment (parsed YAML) with its MAVLink ports and NatNet command + data ports moved to free
+    ones on loopback, so several SITLs (tests, demos) can run on one host: the motioncapture client
+    listens on the data port the server advertises."""
+    doc = copy.deepcopy(doc)
     n = len(doc["vehicles"])
     base = free_udp_block(n + 2)
-    doc = copy.deepcopy(doc)
     for k, key in enumerate(doc["vehicles"]):
         doc["vehicles"][key]["mavlink"] = f"udpout:127.0.0.1:{base + k}"
     doc.setdefault("sitl", {})
-    # the motioncapture client listens on the data port the server advertises: a free one, too
     doc["sitl"]["natnet"] = dict(doc["sitl"].get("natnet") or {}, command_port=base + n, data_port=base + n + 1)
     doc["mocap"] = dict(doc["mocap"], port_command=base + n)
+    return doc
+
+
+def demo_deployment(out: Path, config: Path = DEMO_CONFIG, duration: float | None = None) -> Path:
+    """A copy of the demo config on free ports (:func:`on_free_ports`), in ``out``."""
+    doc = on_free_ports(yaml.safe_load(config.read_text()))
     if duration is not None:
         doc.setdefault("flight", {})["duration"] = duration
     out.mkdir(parents=True, exist_ok=True)

@@ -3,7 +3,6 @@ NatNet through the motioncapture client), as a lab would, for the end-to-end tes
 from __future__ import annotations
 
 import copy
-import os
 import signal
 import subprocess
 import sys
@@ -12,28 +11,10 @@ from pathlib import Path
 
 import yaml
 
+from swarm.demo import free_udp_block, on_free_ports  # noqa: F401 (tests import free_udp_block from here)
+
 ROOT = Path(__file__).resolve().parents[2]
 SITL_CONFIGS = ROOT / "configs" / "sitl"
-
-
-def free_udp_block(n: int) -> int:
-    """A base port with n free consecutive UDP ports on loopback."""
-    import socket
-
-    for base in range(20000 + (os.getpid() % 200) * 50, 60000, 37):
-        socks = []
-        try:
-            for k in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                s.bind(("127.0.0.1", base + k))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port block")
 
 
 def merge(base: dict, over: dict) -> dict:
@@ -47,18 +28,8 @@ def merge(base: dict, over: dict) -> dict:
 
 
 def deployment(tmp_path: Path, name: str, overrides: dict | None = None) -> Path:
-    """configs/sitl/<name>.yaml with its own free MAVLink ports and NatNet command port."""
-    doc = yaml.safe_load((SITL_CONFIGS / f"{name}.yaml").read_text())
-    n = len(doc["vehicles"])
-    base = free_udp_block(n + 2)
-    for k, key in enumerate(doc["vehicles"]):
-        doc["vehicles"][key]["mavlink"] = f"udpout:127.0.0.1:{base + k}"
-    cmd_port = base + n
-    # the motioncapture client listens on the data port the server advertises: a free one per test
-    doc.setdefault("sitl", {})["natnet"] = merge(doc["sitl"].get("natnet") or {},
-                                                 {"command_port": cmd_port, "data_port": cmd_port + 1})
-    doc["mocap"] = merge(doc["mocap"], {"port_command": cmd_port})
-    doc = merge(doc, overrides or {})
+    """configs/sitl/<name>.yaml on its own free MAVLink and NatNet ports, with deep-merged overrides."""
+    doc = merge(on_free_ports(yaml.safe_load((SITL_CONFIGS / f"{name}.yaml").read_text())), overrides or {})
     path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
