@@ -651,11 +651,11 @@ class FlightDaemon:
             self._send_world_velocity(v, vw)
 
     def _clip(self, v_world: np.ndarray) -> np.ndarray:
-        h = math.hypot(v_world[0], v_world[1])
-        out = v_world.copy()
-        if h > self.lim.max_horizontal_speed:
-            out[:2] *= self.lim.max_horizontal_speed / h
-        out[2] = max(-self.lim.max_vertical_speed, min(self.lim.max_vertical_speed, out[2]))
+        """limits.max_horizontal_speed / max_vertical_speed on world velocities (3,) or stacked (k, 3)."""
+        out = np.array(v_world, dtype=float)
+        h = np.hypot(out[..., 0], out[..., 1])
+        out[..., :2] *= np.minimum(1.0, self.lim.max_horizontal_speed / np.maximum(h, 1e-12))[..., None]
+        out[..., 2] = np.clip(out[..., 2], -self.lim.max_vertical_speed, self.lim.max_vertical_speed)
         return out
 
     def _send_world_velocity(self, v: Vehicle, v_world: np.ndarray) -> None:
@@ -817,11 +817,7 @@ class FlightDaemon:
         # no windup: a braking or saturated leader's plan-tracking integral holds (a hold integrates its own)
         grow = self._integrable(vw[L], e) & ~braking[L]
         self._integ[L] = np.clip(self._integ[L] + np.where(grow[:, None], e, 0.0) * step, -0.5, 0.5)
-        h = np.hypot(vw[:, 0], vw[:, 1])
-        scale = np.minimum(1.0, self.lim.max_horizontal_speed / np.maximum(h, 1e-12))
-        vw[:, :2] *= scale[:, None]
-        np.clip(vw[:, 2], -self.lim.max_vertical_speed, self.lim.max_vertical_speed, out=vw[:, 2])
-        vn = np.einsum("kij,kj->ki", self._Ms, vw)
+        vn = np.einsum("kij,kj->ki", self._Ms, self._clip(vw))
         if not self.dry_run:
             for v in self.vehicles:
                 if not v.braking:
