@@ -62,14 +62,24 @@ class Formation:
         Sorted by follower (in ``followers`` order) so that per-follower sums are contiguous.
         Every follower of a rigid formation has at least one neighbour.
         """
-        obs, nbr, eid = [], [], []
-        for i in self.followers:
-            for k, (a, b) in enumerate(self.edges):
-                if a == i:
-                    obs.append(a), nbr.append(b), eid.append(k)
-                elif b == i:
-                    obs.append(b), nbr.append(a), eid.append(k)
-        return np.asarray(obs, dtype=np.int64), np.asarray(nbr, dtype=np.int64), np.asarray(eid, dtype=np.int64)
+        edges = np.asarray(self.edges, dtype=np.int64).reshape(-1, 2)
+        row = np.full(self.n, -1, dtype=np.int64)  # each agent's place in ``followers`` (-1: a leader)
+        row[np.asarray(self.followers, dtype=np.int64)] = np.arange(len(self.followers))
+        k = np.arange(len(edges), dtype=np.int64)
+        obs = np.concatenate([edges[:, 0], edges[:, 1]])
+        nbr = np.concatenate([edges[:, 1], edges[:, 0]])
+        eid = np.concatenate([k, k])
+        keep = row[obs] >= 0
+        obs, nbr, eid = obs[keep], nbr[keep], eid[keep]
+        order = np.lexsort((eid, row[obs]))  # by follower, then by edge index (config order)
+        return obs[order], nbr[order], eid[order]
+
+    def observers_matrix(self) -> np.ndarray:
+        """(n, n) bool: ``[i, j]`` is True when follower i senses agent j (the directed follower edges)."""
+        obs, nbr, _ = self.directed_follower_edges()
+        sees = np.zeros((self.n, self.n), dtype=bool)
+        sees[obs, nbr] = True
+        return sees
 
 
 def complete_edges(n: int) -> np.ndarray:

@@ -127,3 +127,24 @@ def test_lambda_min_plus_scales_as_one_over_rho_squared():
     lam = rigidity_report(f).lambda_min_plus
     for rho in (0.05, 0.2, 0.37):
         assert np.isclose(rigidity_report(dataclasses.replace(f, rho=rho)).lambda_min_plus, lam * (0.1 / rho) ** 2)
+
+
+def test_directed_follower_edges_match_the_definition():
+    """Vectorised directed edges == the plain double loop (each follower, each incident edge in config order),
+    and the observers matrix marks exactly those (follower, neighbour) pairs."""
+    rng = np.random.default_rng(11)
+    for n, leaders in ((5, (0, 1)), (12, (3, 7, 0)), (30, (29, 2))):
+        shape = rng.normal(size=(n, 2))
+        edges = complete_edges(n)[rng.random(n * (n - 1) // 2) < 0.4]
+        f = _formation(shape, edges, leaders=leaders)
+        want = []
+        for i in f.followers:
+            for k, (a, b) in enumerate(edges.tolist()):
+                if a == i:
+                    want.append((a, b, k))
+                elif b == i:
+                    want.append((b, a, k))
+        obs, nbr, eid = f.directed_follower_edges()
+        assert list(zip(obs.tolist(), nbr.tolist(), eid.tolist())) == want
+        sees = f.observers_matrix()
+        assert {(int(i), int(j)) for i, j in zip(*np.nonzero(sees))} == {(a, b) for a, b, _ in want}
