@@ -36,6 +36,26 @@ from swarm.mocap.health import MocapHealth
 from swarm.recorder import RunRecorder
 
 
+#: telemetry rates the daemon asks each vehicle for (Hz; 0 = off). It reads attitude (heading check),
+#: local position (the brake's hold), landed state, battery; GPS, global position and VFR_HUD it never
+#: reads: at 100 vehicles they were a third of the ~3,700 messages per second it had to parse.
+TELEMETRY_HZ = ((mavlink.MAVLINK_MSG_ID_ATTITUDE, 10.0), (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0),
+                (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0), (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
+                (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 0.0), (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.0),
+                (mavlink.MAVLINK_MSG_ID_VFR_HUD, 0.0))
+
+
+def closest_pair(p: np.ndarray) -> tuple[int, int, float]:
+    """The two closest of the positions ``p`` (n, 3) that are known (NaN rows ignored): (i, j, distance);
+    distance inf when fewer than two are known."""
+    d2 = np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=2)
+    np.fill_diagonal(d2, np.inf)
+    d2[~np.isfinite(d2)] = np.inf
+    k = int(np.argmin(d2))
+    i, j = divmod(k, len(p))
+    return i, j, float(np.sqrt(d2.flat[k]))
+
+
 class Abort(Exception):
     """A failsafe or a refusal during flight: land all (except ``exclude``), optionally braking first."""
 
@@ -113,12 +133,16 @@ class FlightDaemon:
         self._vref_t = np.full(n, -math.inf)
         self._vref_p = np.zeros((n, 3))
         self._body_names = [self.mocap_cfg.bodies[a] for a in self.f.ids]
+        self._sees = self.f.observers_matrix()  # [i, j]: follower i senses agent j
         self.health = MocapHealth([str(a) for a in self.f.ids], max_speed=self.mocap_cfg.max_speed)
         self.frames = 0
         self._pending_mocap: list[tuple] = []
         self._pending_law: tuple | None = None
         self.skipped_frames = 0  # frames only recorded: a newer one was already waiting (the law runs on the newest)
         self._timers: dict[str, float] = {}
+        self._poller = None  # _poll_set
+        self._poll_n = -1
+        self._src_fd: int | None = None
         self.controller: FormationController | None = None
         self.latencies: list[float] = []  # ms from the frame's receipt in this process to the last setpoint sent
         self.latencies_udp: list[float] = []  # ms from the mocap client's UDP receipt (adds the client-process hop)
@@ -230,45 +254,69 @@ class FlightDaemon:
         return False
 
     def _pump(self, timeout: float = 0.0) -> None:
-        """Handle every input for about ``timeout`` wall seconds (at least one pass)."""
+        """Handle every input for about ``timeout`` wall seconds (at least one pass). Mocap comes first:
+        it is taken before the links of a pass and again between links whenever a frame is waiting, so
+        a burst of telemetry never holds a frame back."""
         deadline = time.monotonic() + timeout
-        by_fd = {v.link.fileno(): v.link for v in self.vehicles if v.link.fileno() is not None}
-        fds = list(by_fd)
-        src_fd = self._src.fileno() if self._src is not None else None
-        if src_fd is not None:
-            fds.append(src_fd)
+        poller, by_fd = self._poll_set()
+        src_fd = self._src_fd
         while True:
             left = deadline - time.monotonic()
-            wait = max(0.0, min(left, 0.01))
             try:
-                ready = select.select(fds, [], [], wait)[0] if fds else []
+                events = poller.poll(max(0.0, min(left, 0.01)) * 1e3)
             except InterruptedError:
-                ready = []
-            # mocap first: a frame waits for nothing but the frames before it
-            if src_fd is not None and src_fd in ready:
-                c0 = time.thread_time()
-                frames = self._src.poll()
-                for k, fr in enumerate(frames):  # a backlog: all are recorded, the law runs on the newest
-                    self._on_frame(fr, latest=k == len(frames) - 1)
-                law_ran = self._pending_law is not None
-                self._flush_records()  # after the setpoints are out
-                if law_ran:
-                    self.cpu.append(time.thread_time() - c0)
+                events = []
+            if src_fd is not None and self._mocap_waiting():
+                self._take_mocap()
             wall = time.monotonic()
             if self._due("poll_all", 0.2):  # links without a descriptor (serial, tcp) and anything buffered
-                for v in self.vehicles:
-                    v.link.poll(wall)
+                links = [v.link for v in self.vehicles]
             else:  # only the sockets that have data: 100 idle recv attempts cost a millisecond
-                for fd in ready:
-                    link = by_fd.get(fd)
-                    if link is not None:
-                        link.poll(wall)
+                links = [by_fd[fd] for fd, _ in events if fd in by_fd]
+            for link in links:
+                link.poll(wall)
+                if src_fd is not None and self._mocap_waiting():
+                    self._take_mocap()
+                    wall = time.monotonic()
             self._periodic()
             self.rec.tlog.flush()
             if self.interrupts == 1 and not self.landing:
                 raise Abort(f"{self._interrupt_name}: land all")
             if time.monotonic() >= deadline:
                 return
+
+    def _poll_set(self) -> tuple[Any, dict[int, VehicleLink]]:
+        """The poll object over every link's descriptor and the mocap pipe (rebuilt once a second: a
+        reconnecting tcp or serial link may change its descriptor)."""
+        src_fd = self._src.fileno() if self._src is not None else None
+        if self._poller is None or src_fd != self._src_fd or self._poll_n != len(self.vehicles) \
+                or self._due("poll_set", 1.0):
+            self._poll_n = len(self.vehicles)
+            by_fd = {fd: v.link for v in self.vehicles if (fd := v.link.fileno()) is not None}
+            poller = select.poll()
+            for fd in by_fd:
+                poller.register(fd, select.POLLIN)
+            self._src_fd = src_fd
+            self._src_poller = select.poll()
+            if self._src_fd is not None:
+                poller.register(self._src_fd, select.POLLIN)
+                self._src_poller.register(self._src_fd, select.POLLIN)
+            self._poller, self._by_fd = poller, by_fd
+        return self._poller, self._by_fd
+
+    def _mocap_waiting(self) -> bool:
+        return bool(self._src_poller.poll(0))
+
+    def _take_mocap(self) -> None:
+        """Every frame waiting: all are recorded, the law runs on the newest; records after the sends."""
+        c0 = time.thread_time()
+        frames = self._src.poll()
+        for k, fr in enumerate(frames):
+            self._on_frame(fr, latest=k == len(frames) - 1)
+        law_ran = self._pending_law is not None
+        self._flush_records()  # after the setpoints are out
+        if law_ran:
+            self.cpu.append(time.thread_time() - c0)
 
     def _on_message(self, link: VehicleLink, msg) -> None:
         kind = msg.get_type()
@@ -413,10 +461,7 @@ class FlightDaemon:
             raise UserError(f"no heartbeat within {self.fc.connect_timeout:g} s from vehicle(s) {', '.join(missing)}; "
                             "nothing was armed")
         for k, v in enumerate(self.vehicles):  # the streams the daemon uses (the clock needs SYSTEM_TIME from a few)
-            for msg_id, hz in ((mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 10.0 if k < 3 else 1.0),
-                               (mavlink.MAVLINK_MSG_ID_ATTITUDE, 10.0),
-                               (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0),
-                               (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0), (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0)):
+            for msg_id, hz in TELEMETRY_HZ + ((mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 10.0 if k < 3 else 1.0),):
                 v.link.set_interval(msg_id, hz)
         deadline = time.monotonic() + 5.0
         while not self.clock.settled:
@@ -844,12 +889,20 @@ class FlightDaemon:
 
     # ------------------------------------------------------------------ failsafes
     def _check_failsafes(self, now: float) -> None:
+        """Every loop pass: mocap ages, brakes, geofence, separation (stacked, cheap); at 20 Hz of the run
+        clock: links, arming, battery and heading, which change with 1-10 Hz telemetry."""
         if self.landing:
             return
+        if self._due("link_checks", self.clock.wall_interval(0.05)):
+            self._check_links(now)
+        self._check_mocap(now)
+
+    def _check_links(self, now: float) -> None:
         wall = time.monotonic()
         last = self.clock.last_sample_wall
         if last is not None and wall - last > max(3.0, self.lim.link_timeout):  # the SITL's clock stopped
             raise Abort(f"no SYSTEM_TIME from any vehicle for {wall - last:.1f} s (wall): every link is lost")
+        flying = self.phase in ("hover", "fix_frames", "goto_start", "formation") and not self.dry_run
         for v in self.vehicles:
             hb = v.link.state.heartbeat_t
             # age in the run clock, which stops with a stalled SITL (SimClock.now), so only this link's
@@ -857,13 +910,35 @@ class FlightDaemon:
             if hb is None or now - self.clock.at(hb) > self.lim.link_timeout:
                 raise Abort(f"link to vehicle {v.agent} lost (no heartbeat for {self.lim.link_timeout:g} s): "
                             "landing the others; it lands by its GCS failsafe", exclude=(v.k,))
-            if not v.link.state.armed and self.phase in ("hover", "fix_frames", "goto_start", "formation") \
-                    and not self.dry_run:
+            if flying and not v.link.state.armed:
                 raise Abort(f"vehicle {v.agent} disarmed in flight (emergency stop or a reboot?): landing the others",
                             exclude=(v.k,))
             volt = v.link.state.voltage
             if volt is not None and volt < self.lim.low_battery_voltage and not self.dry_run:
                 raise Abort(f"vehicle {v.agent}: battery {volt:.2f} V below {self.lim.low_battery_voltage:g} V")
+        if self.phase == "formation" and not self.dry_run:
+            self._check_headings(now)
+
+    def _check_headings(self, now: float) -> None:
+        """Each vehicle's reported heading against its rigid body's, through its fixed offset h (stacked)."""
+        lost = now - self.seen > self.lim.mocap_timeout
+        yaw_ned = np.array([np.nan if (a := v.link.state.attitude) is None else a[2] for v in self.vehicles])
+        q = self.quat
+        yaw_world = np.arctan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
+        h = np.array([v.h for v in self.vehicles], dtype=float)
+        dh = np.degrees(np.abs(ned.wrap(ned.wrap(yaw_ned + yaw_world - math.pi / 2) - h)))
+        dh[lost | ~np.isfinite(dh)] = 0.0
+        worst = int(np.argmax(dh))
+        if dh[worst] > self.lim.heading_limit:
+            raise Abort(f"vehicle {self.vehicles[worst].agent}: heading disagrees with its rigid body by "
+                        f"{dh[worst]:.0f} deg")
+        for k in np.flatnonzero(dh > self.lim.heading_warn):
+            v = self.vehicles[k]
+            if now - v.heading_warned > 5.0:
+                v.heading_warned = now
+                self._event("warning", f"vehicle {v.agent}: heading disagrees with its rigid body by {dh[k]:.1f} deg")
+
+    def _check_mocap(self, now: float) -> None:
         age = now - self.seen
         lost = age > self.lim.mocap_timeout
         if np.any(age > self.lim.mocap_land_timeout):
@@ -873,16 +948,14 @@ class FlightDaemon:
         # hold (or climb) on their own, and a hold target would cut a takeoff short
         steering = self.phase in ("goto_start", "formation", "dry_run")
         brake = lost & steering
-        if self.phase in ("formation", "dry_run"):  # the followers that see a lost body brake too, and freeze
-            obs, nbr, _ = self.f.directed_follower_edges()
-            for i, j in zip(obs, nbr):
-                if lost[j]:
-                    brake[i] = True
-        for v in self.vehicles:
-            if brake[v.k]:
-                self._brake(v, "mocap lost" if lost[v.k] else "a neighbour's mocap is lost")
-            elif v.braking and not brake[v.k]:
-                self._release(v)
+        if self.phase in ("formation", "dry_run") and lost.any():  # the followers that see a lost body brake too
+            brake |= (self._sees & lost[None, :]).any(axis=1)
+        if brake.any() or any(v.braking for v in self.vehicles):
+            for v in self.vehicles:
+                if brake[v.k]:
+                    self._brake(v, "mocap lost" if lost[v.k] else "a neighbour's mocap is lost")
+                elif v.braking:
+                    self._release(v)
         if self.dry_run or self.phase not in ("goto_start", "formation", "hover", "fix_frames"):
             return
         P = self.pos
@@ -890,23 +963,10 @@ class FlightDaemon:
         out = np.flatnonzero(np.any((P < lo) | (P > hi), axis=1) & ~lost)
         if out.size:
             raise Abort(f"geofence breach by vehicle(s) {', '.join(self.f.ids[k] for k in out)}", brake=True)
-        d = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=2) + np.eye(len(P)) * 1e9
-        if np.nanmin(d) < self.lim.min_separation:
-            i, j = np.unravel_index(np.nanargmin(d), d.shape)
-            raise Abort(f"vehicles {self.f.ids[i]} and {self.f.ids[j]} {d[i, j]:.3f} m apart "
+        i, j, d = closest_pair(P)
+        if d < self.lim.min_separation:
+            raise Abort(f"vehicles {self.f.ids[i]} and {self.f.ids[j]} {d:.3f} m apart "
                         f"(limits.min_separation {self.lim.min_separation:g} m)", brake=True)
-        if self.phase == "formation":
-            for v in self.vehicles:
-                att = v.link.state.attitude
-                if att is None or lost[v.k]:
-                    continue
-                dh = math.degrees(abs(float(ned.wrap(ned.heading_offset(att[2], ned.yaw_world_of_quat(self.quat[v.k]))
-                                                     - v.h))))
-                if dh > self.lim.heading_limit:
-                    raise Abort(f"vehicle {v.agent}: heading disagrees with its rigid body by {dh:.0f} deg")
-                if dh > self.lim.heading_warn and now - v.heading_warned > 5.0:
-                    v.heading_warned = now
-                    self._event("warning", f"vehicle {v.agent}: heading disagrees with its rigid body by {dh:.1f} deg")
 
     # ------------------------------------------------------------------ landing and stopping
     def _land_all(self, reason: str, exclude: tuple[int, ...] = (), brake: bool = False) -> None:

@@ -25,6 +25,10 @@ import yaml
 from swarm.link import TlogWriter
 
 
+EOL = "\r\n"  # the csv module's line terminator (the header rows are written by csv.writer)
+_G9 = "{:.9g}".format
+
+
 class RunRecorder:
     def __init__(self, out: Path, ids: tuple[str, ...], followers: list[int], edge_labels: list[str]):
         self.out = Path(out)
@@ -74,13 +78,12 @@ class RunRecorder:
         return e
 
     def mocap(self, t: float, wall: float, pos: np.ndarray, quat: np.ndarray, valid: np.ndarray) -> None:
-        row = [f"{t:.6f}", f"{wall:.6f}"]
-        for k in range(len(self.ids)):
-            if valid[k]:
-                row += [repr(float(x)) for x in pos[k]] + [repr(float(x)) for x in quat[k]] + ["1"]
-            else:
-                row += [""] * 7 + ["0"]
-        self._mocap.writerow(row)
+        """One mocap.csv row: full precision (repr) for the poses, empty fields for invalid bodies."""
+        vals = np.concatenate([pos, quat], axis=1).tolist()
+        parts = [f"{t:.6f}", f"{wall:.6f}"]
+        for row, ok in zip(vals, np.asarray(valid).tolist()):
+            parts.append(",".join(map(repr, row)) + ",1" if ok else ",,,,,,,0")
+        self._mocap_f.write(",".join(parts) + EOL)
         self._mocap_f.flush()
 
     def start_formation(self) -> None:
@@ -109,18 +112,18 @@ class RunRecorder:
         self._ts_f.flush()
 
     def law_row(self, t: float, dt: float, pos: np.ndarray, freeze: np.ndarray, u: np.ndarray) -> None:
-        row = [repr(float(t)), repr(float(dt))]
-        row += [repr(float(x)) for x in pos.reshape(-1)]
-        row += ["1" if f else "0" for f in freeze]
-        row += [repr(float(x)) for x in u.reshape(-1)]
-        self._law.writerow(row)
+        """One law_inputs.csv row at full precision (repr round-trips every float64 exactly)."""
+        parts = [repr(float(t)), repr(float(dt)), ",".join(map(repr, pos.reshape(-1).tolist())),
+                 ",".join("1" if f else "0" for f in np.asarray(freeze).tolist()),
+                 ",".join(map(repr, u.reshape(-1).tolist()))]
+        self._law_f.write(",".join(p for p in parts if p) + EOL)
         self._law_f.flush()
 
     def timeseries_row(self, t: float, pos: np.ndarray, err: np.ndarray, w_hat: np.ndarray, u: np.ndarray,
                        sp: np.ndarray, brake: np.ndarray, latency_ms: float) -> None:
         vals = np.concatenate([[t], pos.reshape(-1), err, w_hat.reshape(-1), u.reshape(-1), sp.reshape(-1)])
-        row = [f"{x:.9g}" for x in vals] + ["1" if b else "0" for b in brake] + [f"{latency_ms:.4f}"]
-        self._ts.writerow(row)
+        row = ",".join(map(_G9, vals.tolist())) + "," + ",".join("1" if b else "0" for b in np.asarray(brake).tolist())
+        self._ts_f.write(f"{row},{latency_ms:.4f}{EOL}")
         self._ts_f.flush()
 
     def close(self) -> None:
