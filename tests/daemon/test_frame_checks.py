@@ -1,0 +1,96 @@
+"""The heading-disagreement check of the formation phase (a unit test of that one piece: the vehicles'
+reported attitudes are set by hand, not flown): a vehicle whose own NED yaw drifts from its rigid body's
+(through its fixed heading offset h, ned.py: yaw_ned = h + pi/2 - yaw_world) is warned about beyond
+limits.heading_warn, once per 5 s, and lands all beyond limits.heading_limit; a body whose mocap is lost
+is not judged."""
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from swarm.config import load_scenario
+from swarm.daemon import Abort, FlightDaemon, Vehicle
+from swarm.rotations import quat_from_axis_angle
+from tests.daemon.daemon_helpers import deployment
+
+
+def _daemon(tmp_path):
+    d = FlightDaemon(load_scenario(deployment(tmp_path, "experiment_triangle_2d")), tmp_path / "run", status=False)
+    rng = np.random.default_rng(2)
+    d.phase = "formation"
+    yaw_world = rng.uniform(-math.pi, math.pi, d.f.n)
+    d.quat = np.array([quat_from_axis_angle([0, 0, 1], y) for y in yaw_world])
+    d.seen[:] = 10.0
+    for k, a in enumerate(d.f.ids):
+        h = float(rng.uniform(-math.pi, math.pi))
+        state = SimpleNamespace(attitude=(0.0, 0.0, float(h + math.pi / 2 - yaw_world[k])))
+        d.vehicles.append(Vehicle(k, a, SimpleNamespace(state=state), f"cf{a}", False, h=h))
+    return d
+
+
+def _check(d, now):
+    d.seen[d.seen > 1.0] = now  # every body seen this frame, except those marked lost (seen = 0)
+    d._check_headings(now)
+
+
+def _warnings(d):
+    lines = (d.out / "events.jsonl").read_text().splitlines()
+    return [e for e in map(json.loads, lines) if e["kind"] == "warning"]
+
+
+def _drift(v, deg):
+    r, p, y = v.link.state.attitude
+    v.link.state.attitude = (r, p, y + math.radians(deg))
+
+
+def test_heading_drift_warns_then_lands(tmp_path):
+    d = _daemon(tmp_path)
+    lim = d.lim
+    _check(d, 10.0)  # agreeing (any offsets, any yaws): nothing
+    assert _warnings(d) == []
+    v = d.vehicles[1]
+    _drift(v, 0.5 * (lim.heading_warn + lim.heading_limit))
+    _check(d, 10.1)
+    w = _warnings(d)
+    assert len(w) == 1 and f"vehicle {v.agent}" in w[0]["text"]
+    assert f"{0.5 * (lim.heading_warn + lim.heading_limit):.1f} deg" in w[0]["text"]
+    _check(d, 12.0)  # within 5 s: no second warning
+    assert len(_warnings(d)) == 1
+    _check(d, 15.2)
+    assert len(_warnings(d)) == 2
+    d.seen[v.k] = 0.0  # its mocap lost: its heading is not judged
+    _drift(v, 2 * lim.heading_limit)
+    _check(d, 15.3)
+    d.seen[v.k] = 15.3
+    with pytest.raises(Abort, match=f"vehicle {v.agent}: heading disagrees with its rigid body by"):
+        _check(d, 15.4)
+
+
+def test_drift_the_other_way_and_across_pi(tmp_path):
+    d = _daemon(tmp_path)
+    v = d.vehicles[2]
+    _drift(v, -(d.lim.heading_limit + 1.0) + 360.0)  # wraps: -26 deg of disagreement
+    with pytest.raises(Abort, match=f"vehicle {v.agent}"):
+        _check(d, 10.0)
+    _drift(v, +2.0)  # now -24 deg: a warning, no abort
+    _check(d, 10.0)
+    assert len(_warnings(d)) == 1
+
+
+def test_closest_pair_is_the_brute_force_minimum():
+    from swarm.daemon import closest_pair
+
+    rng = np.random.default_rng(5)
+    for n in (2, 3, 17, 100):
+        p = rng.uniform(-3, 3, (n, 3))
+        p[rng.random(n) < 0.1] = np.nan  # unknown poses are ignored
+        known = [k for k in range(n) if np.isfinite(p[k]).all()]
+        pairs = [(np.linalg.norm(p[i] - p[j]), i, j) for a, i in enumerate(known) for j in known[a + 1:]]
+        i, j, d = closest_pair(p)
+        if not pairs:
+            assert d == math.inf
+            continue
+        best = min(pairs)
+        assert d == pytest.approx(best[0], rel=1e-12) and {i, j} == {best[1], best[2]}
