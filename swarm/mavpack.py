@@ -100,9 +100,11 @@ ROW_DTYPE = np.dtype([
     ("crc", "<u2"), ("signature", "u1", (SIGNATURE_LEN,)),
 ])
 PAYLOAD_LEN: int = ROW_DTYPE.fields["crc"][1] - HEADER_LEN
+N_FLOATS = 11  # x y z vx vy vz afx afy afz yaw yaw_rate, adjacent in the payload
 ROW_LEN: int = ROW_DTYPE.itemsize
 assert PAYLOAD_LEN == _MSG_CLASS.unpacker.size == 53, "payload layout differs from pymavlink's"
 assert ROW_LEN == HEADER_LEN + PAYLOAD_LEN + 2 + SIGNATURE_LEN
+assert ROW_DTYPE.fields["yaw_rate"][1] - ROW_DTYPE.fields["pos"][1] == 4 * (N_FLOATS - 1)
 
 _OFF_FLAGS = ROW_DTYPE.fields["incompat_flags"][1]  # incompat, compat, seq, sysid, compid
 _OFF_TARGET = ROW_DTYPE.fields["target_system"][1]  # target_system, target_component
@@ -110,12 +112,23 @@ _HEADER_STATE = struct.Struct("<BBBBB")
 _TARGET = struct.Struct("<BB")
 _SIGN_HEAD = struct.Struct("<BQ")  # link_id + timestamp; pymavlink keeps the first 7 bytes
 _TLOG_STAMP = struct.Struct(">Q")
+_MAVUDP = mavutil.mavudp
 
 # row states between the Python passes
-_SKIP, _PACK, _PYMAVLINK = 0, 1, 2
+_SKIP, _PACK, _PACK_SIGNED, _PYMAVLINK = 0, 1, 2, 3
 
 
 # ---------------------------------------------------------------- numba kernels
+def _crc_table() -> np.ndarray:
+    """T[i]: what one byte does to the CRC: crc' = (crc >> 8) ^ T[(crc ^ byte) & 0xFF] (mavlink's checksum.h)."""
+    t = np.arange(256, dtype=np.int64)
+    t = (t ^ (t << 4)) & 0xFF
+    return (t << 8) ^ (t << 3) ^ (t >> 4)
+
+
+_CRC_TABLE = _crc_table()  # a global array: numba freezes it into the kernel as a constant
+
+
 @njit(cache=True)
 def finish_rows(rows: np.ndarray, k: int, crc_extra: int, lengths: np.ndarray) -> None:
     """Truncate trailing zero payload bytes, set the length byte and the CRC of rows[:k] (uint8, (n, ROW_LEN)).
@@ -130,12 +143,10 @@ def finish_rows(rows: np.ndarray, k: int, crc_extra: int, lengths: np.ndarray) -
             plen -= 1
         r[1] = plen
         end = HEADER_LEN + plen
-        crc = 0xFFFF
-        for b in range(1, end + 1):
-            byte = np.int64(r[b]) if b < end else np.int64(crc_extra)
-            tmp = (byte ^ (crc & 0xFF)) & 0xFF
-            tmp = (tmp ^ (tmp << 4)) & 0xFF
-            crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+        crc = np.int64(0xFFFF)
+        for b in range(1, end):  # CRC-16/MCRF4XX, table-driven
+            crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ r[b]) & 0xFF]
+        crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ crc_extra) & 0xFF]
         r[end] = crc & 0xFF
         r[end + 1] = crc >> 8
         n = end + 2
@@ -145,17 +156,17 @@ def finish_rows(rows: np.ndarray, k: int, crc_extra: int, lengths: np.ndarray) -
 
 
 @njit(cache=True)
-def check_inputs(k: int, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, yaw: np.ndarray,
-                 yaw_rate: np.ndarray, mask: np.ndarray, bad: np.ndarray) -> int:
+def check_inputs(k: int, floats: np.ndarray, mask: np.ndarray, bad: np.ndarray) -> int:
     """Flag (bad[j] = 1) rows pymavlink could not pack: a finite float that overflows float32
-    (``struct.pack('f')`` raises) or a type_mask outside uint16.  Returns the number flagged."""
+    (``struct.pack('f')`` raises) or a type_mask outside uint16.  ``floats`` is (n, 11) float64 in
+    payload order (x y z vx vy vz afx afy afz yaw yaw_rate).  Returns the number flagged."""
     nbad = 0
     for j in range(k):
         b = 0
         if mask[j] < 0 or mask[j] > 0xFFFF:
             b = 1
-        for v in (yaw[j], yaw_rate[j], pos[j, 0], pos[j, 1], pos[j, 2], vel[j, 0], vel[j, 1], vel[j, 2],
-                  acc[j, 0], acc[j, 1], acc[j, 2]):
+        for q in range(floats.shape[1]):
+            v = floats[j, q]
             if abs(v) > FLT_MAX and not np.isinf(v) and np.isinf(np.float32(v)):
                 b = 1
         bad[j] = b
@@ -284,14 +295,13 @@ class SetpointSender:
         self._mv = memoryview(self._u8).cast("B")
         # field views (making them costs ~0.3 us each, so once)
         self._f_time = self.rows["time_boot_ms"]
-        self._f_pos, self._f_vel, self._f_acc = self.rows["pos"], self.rows["vel"], self.rows["acc"]
-        self._f_yaw, self._f_yaw_rate = self.rows["yaw"], self.rows["yaw_rate"]
         self._f_mask, self._f_frame = self.rows["type_mask"], self.rows["coordinate_frame"]
+        # the 11 payload floats are adjacent: one (n, 11) float32 view instead of five field views
+        self._f_floats = np.ndarray((n, N_FLOATS), "<f4", self.rows, ROW_DTYPE.fields["pos"][1], (ROW_LEN, 4))
         # staging (the inputs in one dtype and layout, so the kernels never recompile)
         self._time = np.zeros(n, np.int64)
         self._mask = np.zeros(n, np.int64)
-        self._pos, self._vel, self._acc = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
-        self._yaw, self._yaw_rate = np.zeros(n), np.zeros(n)
+        self._floats = np.zeros((n, N_FLOATS))  # payload order: x y z vx vy vz afx afy afz yaw yaw_rate
         self._bad = np.zeros(n, np.uint8)
         self._lengths = np.zeros(n, np.int64)
         self._mode = [_SKIP] * n
@@ -301,7 +311,7 @@ class SetpointSender:
 
     def _warm(self) -> None:
         """Compile (or load from cache) the kernels now, not on the first mocap frame."""
-        check_inputs(0, self._pos, self._vel, self._acc, self._yaw, self._yaw_rate, self._mask, self._bad)
+        check_inputs(0, self._floats, self._mask, self._bad)
         finish_rows(self._u8, 0, self.crc_extra, self._lengths)
 
     # -- public --------------------------------------------------------------------------
@@ -325,10 +335,9 @@ class SetpointSender:
         if not 0 <= frame <= 0xFF:
             raise ValueError(f"coordinate frame {frame} is not a uint8")
         self._stage(k, time_boot_ms, type_mask, pos_ned, vel_ned, yaw, acc_ned, yaw_rate)
-        runs = _unique_runs(idx_list)
-        if len(runs) == 1:
+        if len(set(idx_list)) == k:
             return self._send_run(idx_list, 0, k, frame)
-        return sum(self._send_run(idx_list, a, b, frame) for a, b in runs)
+        return sum(self._send_run(idx_list, a, b, frame) for a, b in _unique_runs(idx_list))
 
     # -- steps ---------------------------------------------------------------------------
     def _indices(self, idx) -> list[int]:
@@ -349,23 +358,22 @@ class SetpointSender:
         except (OverflowError, TypeError):  # Python ints beyond int64: mask them first
             self._time[:k] = [int(t) & 0xFFFFFFFF for t in np.broadcast_to(np.asarray(time_boot_ms, object), (k,))]
         self._mask[:k] = type_mask
-        self._pos[:k] = pos_ned
-        self._vel[:k] = vel_ned
-        self._acc[:k] = acc_ned
-        self._yaw[:k] = yaw
-        self._yaw_rate[:k] = yaw_rate
+        f = self._floats
+        f[:k, 0:3] = pos_ned
+        f[:k, 3:6] = vel_ned
+        f[:k, 6:9] = acc_ned
+        f[:k, 9] = yaw
+        f[:k, 10] = yaw_rate
         np.bitwise_and(self._time[:k], 0xFFFFFFFF, out=self._time[:k])
 
     def _grow_staging(self, k: int) -> None:
         self._time, self._mask = np.zeros(k, np.int64), np.zeros(k, np.int64)
-        self._pos, self._vel, self._acc = np.zeros((k, 3)), np.zeros((k, 3)), np.zeros((k, 3))
-        self._yaw, self._yaw_rate, self._bad = np.zeros(k), np.zeros(k), np.zeros(k, np.uint8)
+        self._floats, self._bad = np.zeros((k, N_FLOATS)), np.zeros(k, np.uint8)
 
     def _send_run(self, idx: list[int], a: int, b: int, frame: int) -> int:
         """Pack, CRC and send staged rows a..b (each link at most once)."""
         k = b - a
-        nbad = check_inputs(k, self._pos[a:b], self._vel[a:b], self._acc[a:b], self._yaw[a:b],
-                            self._yaw_rate[a:b], self._mask[a:b], self._bad)
+        nbad = check_inputs(k, self._floats[a:b], self._mask[a:b], self._bad)
         self._fill_payload(a, b, frame, nbad)
         run = idx[a:b]
         self._read_link_state(run, nbad)
@@ -386,11 +394,7 @@ class SetpointSender:
 
     def _fill_floats(self, a: int, b: int) -> None:
         k = b - a
-        self._f_pos[:k] = self._pos[a:b]
-        self._f_vel[:k] = self._vel[a:b]
-        self._f_acc[:k] = self._acc[a:b]
-        self._f_yaw[:k] = self._yaw[a:b]
-        self._f_yaw_rate[:k] = self._yaw_rate[a:b]
+        self._f_floats[:b - a] = self._floats[a:b]
 
     def _read_link_state(self, run: list[int], nbad: int) -> None:
         """Header bytes and targets of each row from its link (struct validates like pymavlink's pack)."""
@@ -412,36 +416,45 @@ class SetpointSender:
                 signed = IFLAG_SIGNED if mav.signing.sign_outgoing else 0
                 _HEADER_STATE.pack_into(mv, off + _OFF_FLAGS, signed, 0, mav.seq, mav.srcSystem, mav.srcComponent)
                 _TARGET.pack_into(mv, off + _OFF_TARGET, link.sysid, link.compid)
-                mode[j] = _PACK
+                mode[j] = _PACK_SIGNED if signed else _PACK
             except Exception:  # noqa: BLE001 - closed/malformed link: counted, never raised
                 mode[j] = _SKIP
                 _count(link, "tx_err")
 
     def _transmit(self, run: list[int], a: int, frame: int) -> int:
         """Sign, send, advance pymavlink's counters, record; returns the number of datagrams sent."""
-        mv, mode, links, lengths = self._mv, self._mode, self.links, self._lengths
+        mv, mode, links = self._mv, self._mode, self.links
+        lengths = self._lengths[:len(run)].tolist()
         sent = 0
         records: dict[Any, list] = {}
         for j, i in enumerate(run):
             m = mode[j]
-            if m == _SKIP:
-                continue
             link = links[i]
-            if m == _PYMAVLINK:
-                sent += self._send_via_pymavlink(link, a + j, frame)
-                continue
+            if m != _PACK:
+                if m == _SKIP:
+                    continue
+                if m == _PYMAVLINK:
+                    sent += self._send_via_pymavlink(link, a + j, frame)
+                    continue
             off = j * ROW_LEN
-            n = int(lengths[j])
-            try:
-                mav = link.conn.mav
-                if mv[off + 2] & IFLAG_SIGNED:
+            n = lengths[j]
+            conn = link.conn
+            mav = conn.mav
+            if m == _PACK_SIGNED:
+                try:
                     self._sign(mav.signing, off, n)
-                pkt = mv[off:off + n]
-            except Exception:  # noqa: BLE001 - e.g. signing on without a key (pymavlink asserts)
-                _count(link, "tx_err")
-                continue
+                except Exception:  # noqa: BLE001 - e.g. signing on without a key (pymavlink asserts)
+                    _count(link, "tx_err")
+                    continue
+            pkt = mv[off:off + n]
             try:
-                ok = _deliver(link.conn, pkt)
+                if conn.__class__ is _MAVUDP and not conn.udp_server:  # the common case, inlined
+                    if conn.broadcast or conn.destination_addr[0] != conn.resolved_destination_addr:
+                        _udp_destination(conn)
+                    conn.port.sendto(pkt, conn.destination_addr)
+                    ok = 1
+                else:
+                    ok = _deliver(conn, pkt)
             except Exception:  # noqa: BLE001 - OSError (closed socket, unreachable) or a broken conn
                 ok = -1
             # pymavlink's MAVLink.send advances these whatever the transport did (its writes swallow errors)
@@ -450,14 +463,19 @@ class SetpointSender:
             mav.total_bytes_sent += n
             if ok == 1:
                 sent += 1
-                _count(link, "tx")
+                try:
+                    link.stats["tx"] += 1
+                except Exception:  # noqa: BLE001
+                    pass
                 tlog = link.tlog
                 if tlog is not None:
-                    records.setdefault(tlog, []).append(pkt)
-            elif ok == 0:
-                _count(link, "tx_drop")
+                    packets = records.get(tlog)
+                    if packets is None:
+                        records[tlog] = [pkt]
+                    else:
+                        packets.append(pkt)
             else:
-                _count(link, "tx_err")
+                _count(link, "tx_drop" if ok == 0 else "tx_err")
         if records:
             self._record(records)
         return sent
@@ -478,11 +496,8 @@ class SetpointSender:
     def _send_via_pymavlink(self, link: Any, s: int, frame: int) -> int:
         """A link whose pymavlink object is not a MAVLink 2 one this module matches: let pymavlink send."""
         try:
-            p, v, acc = self._pos[s], self._vel[s], self._acc[s]
             link.conn.mav.set_position_target_local_ned_send(
-                int(self._time[s]), link.sysid, link.compid, frame, int(self._mask[s]), float(p[0]), float(p[1]),
-                float(p[2]), float(v[0]), float(v[1]), float(v[2]), float(acc[0]), float(acc[1]), float(acc[2]),
-                float(self._yaw[s]), float(self._yaw_rate[s]))
+                int(self._time[s]), link.sysid, link.compid, frame, int(self._mask[s]), *self._floats[s].tolist())
             return 1
         except Exception:  # noqa: BLE001
             _count(link, "tx_err")
