@@ -5,11 +5,13 @@ Why
 On every mocap frame (120 Hz) the ground station sends one SET_POSITION_TARGET_LOCAL_NED to each of
 up to 100 vehicles.  The latency budget, from mocap receipt to the last setpoint sent, is p99 <= 1 ms
 at 20 vehicles and <= 3 ms at 100.  pymavlink's ``set_position_target_local_ned_send`` builds a
-message object, a header object, packs with ``struct`` and runs a pure-Python CRC: ~6-8 us per
-vehicle before the ``sendto``, which alone eats a fifth of the 100-vehicle budget.
-:class:`SetpointSender` builds the same packets for a whole batch in a preallocated numpy array, runs
-one numba kernel for the length truncation and the CRCs, and leaves Python with little more than the
-reading of each link's pymavlink state and one ``sendto`` per vehicle.
+message object, a header object, packs with ``struct`` and runs a pure-Python CRC: ~5 us of Python
+per vehicle on top of the ~1 us ``sendto`` (0.6 ms per frame at 100 vehicles, a fifth of the budget
+before any flight logic).  :class:`SetpointSender` builds the same packets for a whole batch in a
+preallocated numpy structured array (array assignments for the payload), runs one numba kernel for
+the length truncation and all the CRCs, and leaves Python with little more than reading each link's
+pymavlink state and one ``sendto`` per vehicle (~2.2 us per vehicle in all; see
+benchmarks/bench_setpoint_send.py).
 
 Wire format (MAVLink 2, exactly what pymavlink 2.4 emits)
 --------------------------------------------------------
@@ -393,8 +395,7 @@ class SetpointSender:
             self._fill_floats(a, b)
 
     def _fill_floats(self, a: int, b: int) -> None:
-        k = b - a
-        self._f_floats[:b - a] = self._floats[a:b]
+        self._f_floats[:b - a] = self._floats[a:b]  # float64 -> float32: the C cast struct.pack('f') does
 
     def _read_link_state(self, run: list[int], nbad: int) -> None:
         """Header bytes and targets of each row from its link (struct validates like pymavlink's pack)."""

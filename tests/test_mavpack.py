@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import socket
 import struct
+import time
 from pathlib import Path
 
 import numpy as np
@@ -317,7 +318,7 @@ def test_tlog_parses_into_the_same_messages(fleet, tmp_path: Path):
     pos_, records = 0, []
     for p in packets:
         usec = struct.unpack(">Q", raw[pos_:pos_ + 8])[0]
-        assert usec & 3 == 0 and abs(usec / 1e6 - __import__("time").time()) < 60
+        assert usec & 3 == 0 and abs(usec / 1e6 - time.time()) < 60
         assert raw[pos_ + 8:pos_ + 8 + len(p)] == p
         records.append(usec)
         pos_ += 8 + len(p)
@@ -330,8 +331,9 @@ def test_tlog_parses_into_the_same_messages(fleet, tmp_path: Path):
     assert [bytes(m.get_msgbuf()) for m in parsed] == packets
     assert [m.get_type() for m in parsed].count("SET_POSITION_TARGET_LOCAL_NED") == 6
     live = parse_all(packets)
-    for m, ref in zip(parsed, live):
-        assert m.to_dict() == ref.to_dict() or (m.get_type() == ref.get_type() and math.isnan(m.yaw))
+    key = lambda m: (m.get_type(), m.get_seq(), m.get_srcSystem(), str(m.to_dict()))  # noqa: E731 - str: NaN
+    assert [key(m) for m in parsed] == [key(m) for m in live]
+    assert [m._timestamp for m in parsed] == pytest.approx([u / 1e6 for u in records], abs=2e-6)
 
 
 def test_closed_tlog_is_skipped_without_raising(fleet, tmp_path: Path):
@@ -365,7 +367,7 @@ def test_udpin_sends_to_the_client_only_after_it_spoke():
             link.poll()
             if link.conn.clients:
                 break
-            __import__("time").sleep(0.01)
+            time.sleep(0.01)
         assert link.conn.clients == {client.getsockname()}
         assert drain(client) == []  # the dropped packet never arrives
         assert sender.send(*args) == 1
@@ -409,6 +411,11 @@ def test_unpackable_rows_and_broken_links_are_skipped_like_pymavlink_fails(fleet
         assert link.stats["tx_err"] == 1 and drain(fleet.rx[fleet.links.index(link)]) == []
         same_state(link, ref)  # pymavlink raised before advancing anything: so did we
     assert broken.stats["tx_err"] == 1
+    with pytest.raises(struct.error):  # a type_mask beyond uint16: pymavlink cannot pack it either
+        ref_send(ref_over, overflow, 0, 70000, (0, 0, 0), (0, 0, 0), 0.0)
+    assert sender.send([0, 2], [0, 0], [MASK_VELOCITY_YAW, 70000], np.zeros((2, 3)), np.zeros((2, 3)),
+                       np.zeros(2)) == 1
+    assert overflow.stats["tx_err"] == 2 and ok.stats["tx"] == 2 and overflow.conn.mav.seq == 0
     inf = np.array([[0.0, math.inf, -math.inf]])  # inf itself packs fine in pymavlink
     assert sender.send([2], [0], MASK_VELOCITY_YAW, np.zeros((1, 3)), inf, [0.0]) == 1
 
