@@ -447,3 +447,19 @@ def test_calling_errors_raise_value_error(fleet):
         sender.send([0], [0], MASK_VELOCITY_YAW, z, z, [0.0], frame=256)
     assert sender.send([], [], MASK_VELOCITY_YAW, np.zeros((0, 3)), np.zeros((0, 3)), []) == 0
     assert fleet.links[0].conn.mav.seq == 0 and drain(fleet.rx[0]) == []
+
+
+def test_hostname_destination_is_resolved_once_like_mavudp_write():
+    rx = receiver()
+    port = rx.getsockname()[1]
+    ours, theirs = (VehicleLink(n, f"udpout:localhost:{port}", 1, 1) for n in ("ours", "theirs"))
+    try:
+        SetpointSender([ours]).send([0], [0], MASK_VELOCITY_YAW, np.zeros((1, 3)), np.zeros((1, 3)), [0.0])
+        theirs.heartbeat()  # pymavlink's own mavudp.write
+        assert len(drain(rx)) == 2
+        assert ours.conn.destination_addr == theirs.conn.destination_addr == (socket.gethostbyname("localhost"), port)
+        assert ours.conn.resolved_destination_addr == theirs.conn.resolved_destination_addr == "localhost"
+    finally:
+        ours.close()
+        theirs.close()
+        rx.close()
