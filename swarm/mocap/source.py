@@ -78,12 +78,13 @@ class PoseFrame:
         if pos.shape != (k, 3) or quat.shape != (k, 4) or ok.shape != (k,):
             raise ValueError(f"PoseFrame.from_arrays: {k} names need positions ({k}, 3), quaternions "
                              f"({k}, 4) and valid ({k},); got {pos.shape}, {quat.shape}, {ok.shape}")
-        if not ok.all():
+        if np.count_nonzero(ok) != k:  # (cheaper than ok.all() on small arrays)
             keep = ok[:, None]
             pos = np.where(keep, pos, np.nan)
             quat = np.where(keep, quat, np.nan)
-        for a in (pos, quat, ok):
-            a.flags.writeable = False
+        pos.setflags(write=False)
+        quat.setflags(write=False)
+        ok.setflags(write=False)
         frame = object.__new__(cls)
         set_ = object.__setattr__
         set_(frame, "t", t)
