@@ -9,9 +9,24 @@ The client library runs in a child Python process, never in this one, because of
 * the OptiTrack client binds the data port (1511 by default) on all interfaces, so there can be one
   receiver per host; this module refuses a second live OptiTrack source in the same process.
 
-The child prints one JSON line per frame on a private pipe (the library's own chatter on stdout is
-moved to stderr). Frame time ``PoseFrame.t`` is the arrival time (``time.monotonic()``, system-wide
-on Linux) since the bindings expose no frame timestamp and no frame number.
+The child writes one binary record per frame on a private pipe (the library's own chatter on stdout
+is moved to stderr); the parent decodes it with ``np.frombuffer`` into a stacked
+:class:`~swarm.mocap.source.PoseFrame` (:meth:`~swarm.mocap.source.PoseFrame.from_arrays`), so no
+Python loop over bodies runs in the ground station per frame. Frame time ``PoseFrame.t`` is the
+arrival time (``time.monotonic()`` in the child right after ``waitForNextFrame()``, system-wide on
+Linux) since the bindings expose no frame timestamp and no frame number.
+
+Child protocol (all little-endian): a record is ``uint32 L``, ``uint8 type``, then ``L`` payload
+bytes, written with one ``os.write``. Type ``F`` (a frame): float64 ``t`` then ``k x 7`` float64
+``(x, y, z, qw, qx, qy, qz)``, one row per rigid body in the order the parent passed the names
+(``LiveSource.names``), NaN for a body the system did not report; ``L = 8 + 56 k`` exactly. Type
+``J``: a UTF-8 JSON object, the control messages ``{"connected": true}`` and ``{"error": "..."}``.
+A record whose framing holds but whose content does not (an ``F`` of the wrong size or with a
+non-finite ``t``, a ``J`` that is not a JSON object, an unknown type) is skipped and counted in
+``LiveSource.skipped_records``. A length beyond any record of this source (``> max(64 KiB,
+8 + 56 k)``) means the framing is lost: that is a broken client, reported as
+``"<label> client for <host>: unreadable record from the client process (...)"`` (UserError, or a
+restart with ``reconnect``), as a client that died.
 
 Axes: libmotioncapture passes OptiTrack poses through as Motive streams them (no axis change, metres,
 quaternion rotating body axes to world). ``up_axis`` says what the system streams (OptiTrack default
@@ -22,19 +37,22 @@ quaternion rotating body axes to world). ``up_axis`` says what the system stream
 from __future__ import annotations
 
 import json
+import math
 import os
 import select
+import struct
 import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from typing import Any, Iterator, Mapping
 
 import numpy as np
 
 from swarm.errors import ConfigError, UserError
 from swarm.mocap import axes
-from swarm.mocap.source import BodyPose, PoseFrame
+from swarm.mocap.source import PoseFrame
 
 LABELS = {"optitrack": "OptiTrack", "vicon": "Vicon", "qualisys": "Qualisys", "vrpn": "VRPN",
           "mock": "mock"}
@@ -52,21 +70,35 @@ CLIENT_KEYS = {
 # keys of this module (not passed to the client)
 OWN_KEYS = {"type", "bodies", "up_axis", "connect_timeout", "frame_timeout", "reconnect"}
 
+# Record framing of the child protocol (see the module docstring): uint32 payload length, uint8 type.
+HEADER = struct.Struct("<IB")
+FRAME = ord("F")
+JSON = ord("J")
+FLOATS_PER_BODY = 7  # x, y, z, qw, qx, qy, qz
+_TIME = struct.Struct("<d")
+_READ_SIZE = 1 << 20  # one os.read; a pipe holds 64 KiB unless enlarged, so one read drains it
+
 _WORKER = r"""
-import json, os, sys, time
-proto = os.fdopen(os.dup(1), "w", buffering=1)
-os.dup2(2, 1)  # the C++ library prints on stdout: keep it off the frame pipe
+import json, os, struct, sys, time
+out = os.dup(1)  # the record pipe
+os.dup2(2, 1)  # the C++ library prints on stdout: keep it off the record pipe
 try:
     import ctypes, signal
     ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG: die with the parent
 except Exception:
     pass
-kind, cfg = json.loads(sys.argv[1])
-def say(obj):
+kind, cfg, names = json.loads(sys.argv[1])
+HEADER = struct.Struct("<IB")
+def write(record):
+    view = memoryview(record)
     try:
-        proto.write(json.dumps(obj) + "\n")
-    except (BrokenPipeError, OSError):
+        while view:  # one os.write per record; the loop only finishes a partial write
+            view = view[os.write(out, view):]
+    except OSError:  # the parent is gone (BrokenPipeError)
         os._exit(0)
+def say(obj):
+    payload = json.dumps(obj).encode()
+    write(HEADER.pack(len(payload), 0x4A) + payload)
 try:
     import motioncapture
 except ImportError as e:
@@ -78,29 +110,172 @@ except Exception as e:
     say({"error": "%s: %s" % (type(e).__name__, e)})
     sys.exit(3)
 say({"connected": True})
+k = len(names)
+first = {name: 7 * i for i, name in enumerate(names)}  # each body's first float in the record
+blank = [float("nan")] * (7 * k)
+head = HEADER.pack(8 + 56 * k, 0x46)
+pack = struct.Struct("<%dd" % (1 + 7 * k)).pack
 while True:
     mc.waitForNextFrame()
     t = time.monotonic()
-    bodies = {}
+    vals = blank.copy()
     for name, rb in mc.rigidBodies.items():
-        p = rb.position
-        q = rb.rotation
-        bodies[name] = [float(p[0]), float(p[1]), float(p[2]), q.w, q.x, q.y, q.z]
-    say({"t": t, "b": bodies})
+        j = first.get(name)
+        if j is not None:
+            x, y, z = rb.position.tolist()
+            q = rb.rotation
+            vals[j:j + 7] = (x, y, z, q.w, q.x, q.y, q.z)
+    write(head + pack(t, *vals))
 """
+
+
+class GarbledStream(ValueError):
+    """The child's byte stream lost its record framing (a length no record of it can have)."""
+
+
+def encode_record(kind: int, payload: bytes) -> bytes:
+    """One record of the child protocol: header (payload length, type) + payload."""
+    return HEADER.pack(len(payload), kind) + payload
+
+
+def encode_frame(t: float, raw: np.ndarray) -> bytes:
+    """The child's ``F`` record of a frame: `raw` (k, 7) rows (x, y, z, qw, qx, qy, qz), NaN rows
+    for unreported bodies (what the worker script packs; for tests and tools)."""
+    body = np.asarray(raw, dtype="<f8").reshape(-1, FLOATS_PER_BODY)
+    return encode_record(FRAME, struct.pack("<d", t) + body.tobytes())
+
+
+def encode_json(obj: Mapping[str, Any]) -> bytes:
+    """The child's ``J`` record of a control message."""
+    return encode_record(JSON, json.dumps(obj).encode())
+
+
+class RecordReader:
+    """Splits the child's byte stream into records, whatever the read boundaries.
+
+    :meth:`feed` takes each chunk that ``os.read`` returned and gives back the records it
+    completes as ``(type, payload)``; payloads are memoryviews of the chunk (no copy), except a
+    record split across reads, which is assembled once in a small bytearray. A length beyond
+    `max_length` loses the framing: :attr:`broken` says why, the records before it are still
+    returned, and every later :meth:`feed` raises :class:`GarbledStream` (no resynchronisation:
+    the stream is private to one child, so lost framing means a broken child).
+    """
+
+    def __init__(self, max_length: int):
+        self.max_length = int(max_length)
+        self._pending = bytearray()  # the start of a record the next chunk completes
+        self.broken: str | None = None
+
+    def feed(self, data: bytes) -> list[tuple[int, memoryview | bytes]]:
+        if self.broken is not None:
+            raise GarbledStream(self.broken)
+        out: list[tuple[int, memoryview | bytes]] = []
+        off = self._complete_pending(data, out) if self._pending else 0
+        n = len(data)
+        view = memoryview(data)
+        unpack = HEADER.unpack_from
+        while n - off >= HEADER.size and self.broken is None:
+            length, kind = unpack(data, off)
+            if not self._fits(length):
+                break
+            end = off + HEADER.size + length
+            if end > n:
+                break
+            out.append((kind, view[off + HEADER.size:end]))
+            off = end
+        if off < n and self.broken is None:
+            self._pending += view[off:]
+        return out
+
+    def _complete_pending(self, data: bytes, out: list) -> int:
+        """Finish the record begun in earlier chunks with the start of `data`; returns how many
+        bytes of `data` it took (all of them if the record is still not complete)."""
+        pend = self._pending
+        off = 0
+        if len(pend) < HEADER.size:
+            off = min(HEADER.size - len(pend), len(data))
+            pend += data[:off]
+            if len(pend) < HEADER.size:
+                return off
+        length, kind = HEADER.unpack_from(pend)
+        if not self._fits(length):
+            return len(data)
+        take = min(HEADER.size + length - len(pend), len(data) - off)
+        pend += data[off:off + take]
+        off += take
+        if len(pend) == HEADER.size + length:
+            out.append((kind, bytes(pend[HEADER.size:])))
+            pend.clear()
+        return off
+
+    def _fits(self, length: int) -> bool:
+        if length <= self.max_length:
+            return True
+        self.broken = (f"a record of {length} bytes, more than any record of this source "
+                       f"({self.max_length})")
+        self._pending.clear()
+        return False
+
+
+def decode_frame(payload: memoryview | bytes, names: tuple[str, ...], up_axis: str,
+                 received: float | None = None) -> PoseFrame | None:
+    """The stacked world-frame :class:`PoseFrame` of one ``F`` payload (t, then k x 7 float64 in
+    the order of `names`); None if the payload does not fit `names` or its time is not finite.
+
+    A row is valid when all seven numbers are finite and the quaternion is not zero. The same
+    conversion as :func:`_to_world` of the normalised quaternion, fused for speed: one product
+    with the (7, 8) matrix of :func:`_record_map` gives the world position, the world quaternion
+    (the axis change is orthogonal: normalising after it is the same) and a row sum (finite only
+    if all seven numbers are).
+    """
+    k = len(names)
+    if len(payload) != 8 + 8 * FLOATS_PER_BODY * k:
+        return None
+    (t,) = _TIME.unpack_from(payload)
+    if not math.isfinite(t):
+        return None
+    body = np.frombuffer(payload, dtype="<f8", count=FLOATS_PER_BODY * k, offset=8)
+    w = body.reshape(k, FLOATS_PER_BODY) @ _RECORD_MAPS[up_axis]
+    q = w[:, 3:7]
+    n2 = np.einsum("ij,ij->i", q, q)
+    ok = np.isfinite(w[:, 7] + n2) & (n2 > 0)
+    scale = np.copysign(np.where(ok, n2, 1.0) ** -0.5, q[:, 0])  # to unit length with w >= 0
+    return PoseFrame.from_arrays(t, names, w[:, :3], q * scale[:, None], ok, received=received)
+
+
+def _linear_maps(up_axis: str) -> tuple[np.ndarray, np.ndarray]:
+    """(3, 3) and (4, 4) matrices with ``p @ P == axes.position_to_world(p)`` and
+    ``q @ Q == axes.quat_to_world(q)``: both maps are linear, so their images of the basis are
+    the whole of them (taken from :mod:`swarm.mocap.axes`, the one definition of the axes)."""
+    return (axes.position_to_world(np.eye(3), up_axis, "m"), axes.quat_to_world(np.eye(4), up_axis))
+
+
+def _record_map(up_axis: str) -> np.ndarray:
+    """(7, 8): a record row (x, y, z, qw, qx, qy, qz) @ it = (world position, world quaternion,
+    sum of the row)."""
+    p_map, q_map = _linear_maps(up_axis)
+    m = np.zeros((FLOATS_PER_BODY, FLOATS_PER_BODY + 1))
+    m[:3, :3] = p_map
+    m[3:, 3:7] = q_map
+    m[:, 7] = 1.0
+    return m
+
+
+_MAPS = {up: _linear_maps(up) for up in axes.UP_AXES}
+_RECORD_MAPS = {up: _record_map(up) for up in axes.UP_AXES}
+
 
 def _to_world(pos: np.ndarray, quat: np.ndarray, up_axis: str) -> tuple[np.ndarray, np.ndarray]:
     """The one axis conversion of live poses into the Z-up world (via :mod:`swarm.mocap.axes`), for
     one pose or stacks (k, 3) / (k, 4) of unit quaternions: Y-up (x, y, z) -> (x, -z, y),
-    q -> q_c q q_c* with q_c the +90 deg rotation about x; quaternions returned with w >= 0."""
-    quat = axes.quat_to_world(quat, up_axis)
-    pos = axes.position_to_world(pos, up_axis, "m")
+    q -> q_c q q_c* with q_c the +90 deg rotation about x; quaternions returned with w >= 0.
+    Evaluated as two small matrix products (:func:`_linear_maps`); new arrays either way
+    (:func:`decode_frame` fuses the same products into one)."""
+    p_map, q_map = _MAPS[up_axis]
+    pos = np.asarray(pos, dtype=float) @ p_map
+    quat = np.asarray(quat, dtype=float) @ q_map
     quat = np.where(quat[..., :1] < 0, -quat, quat)
     return pos, quat
-
-
-_NAN3 = np.full(3, np.nan)
-_NAN4 = np.full(4, np.nan)
 
 
 class LiveSource:
@@ -165,7 +340,13 @@ class LiveSource:
         self.reconnect = bool(reconnect)
         self.restarts = 0
         self._stderr = stderr
-        self._buf = b""
+        #: rigid body names in the order of the frames' rows (and of the child's records)
+        self.names: tuple[str, ...] = tuple(self.bodies.values())
+        #: records skipped because their framing held but their content did not (see module doc)
+        self.skipped_records = 0
+        self._max_record = max(1 << 16, 8 + 8 * FLOATS_PER_BODY * len(self.names))
+        self._reader = RecordReader(self._max_record)
+        self._ready: deque[PoseFrame | dict] = deque()  # decoded, not yet handed out
         self._eof = False
         self._proc: subprocess.Popen | None = None
         self._counted = False
@@ -184,12 +365,15 @@ class LiveSource:
 
     # -- child process ------------------------------------------------------------------------
     def _start(self) -> None:
-        arg = json.dumps([self.kind, self.client_config])
-        self._buf, self._eof = b"", False
+        arg = json.dumps([self.kind, self.client_config, list(self.names)])
+        self._reader = RecordReader(self._max_record)
+        self._ready.clear()
+        self._eof = False
         self._proc = subprocess.Popen(
             [sys.executable, "-c", _WORKER, arg],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._stderr, close_fds=True,
         )
+        os.set_blocking(self._proc.stdout.fileno(), False)  # poll() reads until the pipe is empty
         try:
             msg = self._read_message(self.connect_timeout)
             if msg is None:
@@ -199,33 +383,70 @@ class LiveSource:
                                     f"{self.connect_timeout:g} s")
                 raise UserError(f"{self.label} client at {self.host} exited (code {code}) "
                                 "before connecting")
-            if "error" in msg:
+            if isinstance(msg, dict) and "error" in msg:
                 raise UserError(f"{self.label} connection to {self.host} failed: {msg['error']}")
         except BaseException:
             self._kill()
             raise
 
-    def _read_message(self, timeout: float) -> dict | None:
-        """Next JSON line from the child within `timeout` s; None on timeout or child exit."""
+    def _read_chunk(self) -> int:
+        """One ``os.read`` of the record pipe; what it completes is decoded into ``_ready``, every
+        frame stamped ``received`` = ``time.perf_counter()`` right after that read. Returns the
+        bytes read: 0 at end of file (``_eof`` set), -1 when nothing was waiting. Raises
+        :class:`GarbledStream` when the framing is lost (now or earlier)."""
+        if self._reader.broken is not None:
+            raise GarbledStream(self._reader.broken)
+        try:
+            chunk = os.read(self._proc.stdout.fileno(), _READ_SIZE)
+        except BlockingIOError:
+            return -1
+        received = time.perf_counter()
+        if not chunk:
+            self._eof = True
+            return 0
+        for kind, payload in self._reader.feed(chunk):
+            item = self._decode(kind, payload, received)
+            if item is None:
+                self.skipped_records += 1
+            else:
+                self._ready.append(item)
+        if self._reader.broken is not None:  # after queueing the good records before it
+            raise GarbledStream(self._reader.broken)
+        return len(chunk)
+
+    def _decode(self, kind: int, payload: memoryview | bytes,
+                received: float) -> PoseFrame | dict | None:
+        """A frame, a control message (dict), or None for a record to skip."""
+        if kind == FRAME:
+            return decode_frame(payload, self.names, self.up_axis, received)
+        if kind == JSON:
+            try:
+                msg = json.loads(bytes(payload))
+            except ValueError:
+                return None
+            return msg if isinstance(msg, dict) else None
+        return None
+
+    def _read_message(self, timeout: float) -> PoseFrame | dict | None:
+        """Next frame or control message from the child within `timeout` s; None on timeout or
+        child exit. Lost framing comes back as an ``{"error": ...}`` message."""
         deadline = time.monotonic() + timeout
         fd = self._proc.stdout.fileno()
-        while b"\n" not in self._buf:
+        while not self._ready:
+            if self._reader.broken is not None:  # after the records that came before it
+                return {"error": _unreadable(GarbledStream(self._reader.broken))}
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
             ready, _, _ = select.select([fd], [], [], left)
             if not ready:
                 return None
-            chunk = os.read(fd, 65536)
-            if not chunk:
-                self._eof = True
-                return None
-            self._buf += chunk
-        line, self._buf = self._buf.split(b"\n", 1)
-        try:
-            return json.loads(line)
-        except ValueError:
-            return {"error": f"unreadable line from the client process: {line[:80]!r}"}
+            try:
+                if self._read_chunk() == 0:
+                    return None
+            except GarbledStream:
+                pass  # reported once the records before it are handed out
+        return self._ready.popleft()
 
     # -- PoseSource ---------------------------------------------------------------------------
     def _exit_code(self) -> int | None:
@@ -240,23 +461,29 @@ class LiveSource:
     def __iter__(self) -> Iterator[PoseFrame]:
         while self._proc is not None:
             msg = self._read_message(self.frame_timeout)
-            if msg is not None and "t" in msg:
-                yield self._frame(msg)
+            if isinstance(msg, PoseFrame):
+                yield msg
                 continue
             if self._proc is None:  # closed meanwhile
                 return
             if msg is not None and "error" in msg:
                 problem = f"{self.label} client for {self.host}: {msg['error']}"
+            elif msg is not None:  # another control message ("connected" again): not a frame
+                continue
             elif (code := self._exit_code()) is not None:
                 problem = f"{self.label} client for {self.host} died (code {code})"
             else:
                 problem = (f"{self.label} stream from {self.host} stopped: no frame for "
                            f"{self.frame_timeout:g} s")
-            if not self.reconnect:
-                raise UserError(problem)
-            self._kill()
-            self._start()  # raises UserError when the server does not answer again
-            self.restarts += 1
+            self._restart_or_raise(problem)
+
+    def _restart_or_raise(self, problem: str) -> None:
+        """UserError(problem), or with ``reconnect`` a fresh client (which must connect)."""
+        if not self.reconnect:
+            raise UserError(problem)
+        self._kill()
+        self._start()  # raises UserError when the server does not answer again
+        self.restarts += 1
 
     def fileno(self) -> int:
         """The child's frame pipe, for ``select`` in an event loop (see :meth:`poll`)."""
@@ -266,61 +493,32 @@ class LiveSource:
 
     def poll(self) -> list[PoseFrame]:
         """Every frame that has arrived, without blocking (for an event loop that selects on
-        :meth:`fileno`). A dead client raises UserError (or restarts, with ``reconnect``)."""
+        :meth:`fileno`). A dead client raises UserError (or restarts, with ``reconnect``).
+
+        Frames are stacked (:meth:`PoseFrame.arrays`; ``bodies`` is built only if read), each
+        stamped ``received`` at the read that completed it."""
         frames: list[PoseFrame] = []
         if self._proc is None:
             return frames
-        received = time.perf_counter()
-        fd = self._proc.stdout.fileno()
-        while True:
-            ready, _, _ = select.select([fd], [], [], 0.0)
-            if not ready:
-                break
-            chunk = os.read(fd, 1 << 20)
-            if not chunk:
-                self._eof = True
-                break
-            received = time.perf_counter()
-            self._buf += chunk
-        while b"\n" in self._buf:
-            line, self._buf = self._buf.split(b"\n", 1)
-            try:
-                msg = json.loads(line)
-            except ValueError:
-                continue
-            if "t" in msg:
-                frames.append(self._frame(msg, received))
-            elif "error" in msg:
-                raise UserError(f"{self.label} client for {self.host}: {msg['error']}")
-        if self._eof:
-            code = self._exit_code()
-            if not self.reconnect:
-                raise UserError(f"{self.label} client for {self.host} died (code {code})")
-            self._kill()
-            self._start()
-            self.restarts += 1
+        garbled = None
+        try:
+            while self._read_chunk() == _READ_SIZE:  # a full read: more may be waiting
+                pass
+        except GarbledStream as e:
+            garbled = e
+        ready = self._ready
+        while ready:
+            item = ready.popleft()
+            if isinstance(item, PoseFrame):
+                frames.append(item)
+            elif "error" in item:
+                raise UserError(f"{self.label} client for {self.host}: {item['error']}")
+        if garbled is not None:  # the frames before the garbage are good: hand them out
+            self._restart_or_raise(f"{self.label} client for {self.host}: {_unreadable(garbled)}")
+        elif self._eof:
+            self._restart_or_raise(f"{self.label} client for {self.host} died "
+                                   f"(code {self._exit_code()})")
         return frames
-
-    def _frame(self, msg: dict, received: float | None = None) -> PoseFrame:
-        """All bodies of one frame converted at once (stacked arrays: this runs at 120-360 Hz)."""
-        got = msg.get("b", {})
-        names = list(self.bodies.values())
-        raw = np.full((len(names), 7), np.nan)
-        for k, name in enumerate(names):
-            v = got.get(name)
-            if v is not None and len(v) == 7:
-                raw[k] = v
-        ok = np.isfinite(raw).all(axis=1)
-        norm = np.linalg.norm(raw[:, 3:], axis=1)
-        ok &= norm > 0
-        pos, quat = _to_world(raw[:, :3], raw[:, 3:] / np.where(ok, norm, 1.0)[:, None], self.up_axis)
-        out: dict[str, BodyPose] = {}
-        for k, name in enumerate(names):
-            if ok[k]:
-                out[name] = BodyPose(name, pos[k], quat[k], valid=True)
-            else:
-                out[name] = BodyPose(name, _NAN3.copy(), _NAN4.copy(), valid=False)
-        return PoseFrame(t=float(msg["t"]), bodies=out, frame_number=None, received=received)
 
     def _kill(self) -> None:
         proc, self._proc = self._proc, None
@@ -352,6 +550,10 @@ class LiveSource:
             self.close()
         except Exception:  # noqa: BLE001
             pass
+
+
+def _unreadable(e: GarbledStream) -> str:
+    return f"unreadable record from the client process ({e})"
 
 
 def _as_cfg_str(v: Any) -> str:

@@ -244,3 +244,34 @@ def test_configuration_mistakes_are_config_errors():
         open_live_source({"type": "optitrack", "hostname": HOST})
     with pytest.raises(ConfigError, match="share"):
         LiveSource("mock", {1: "cf1", 2: "cf1"})
+
+
+def test_poll_gives_stacked_frames_in_any_body_order():
+    """The event-loop path: select on fileno(), poll(); frames are stacked (PoseFrame.arrays), a
+    body the system does not stream comes back invalid, and each frame carries its receipt time."""
+    import select
+
+    get = static(np.array([True, False, True]))
+    with server(get=get) as srv, live(srv, up_axis="z") as src:
+        assert src.names == tuple(NAMES)
+        frames = []
+        t_end = time.monotonic() + 0.5
+        while time.monotonic() < t_end:
+            if select.select([src.fileno()], [], [], 0.1)[0]:
+                before = time.perf_counter()
+                got = src.poll()
+                after = time.perf_counter()
+                assert all(before - 1.0 <= f.received <= after for f in got)  # (or at connect)
+                frames += got
+    assert len(frames) > 30
+    order = ("cf3", "nobody", "cf1", "cf2")
+    for f in frames:
+        assert f.stacked and abs(f.t - time.monotonic()) < 5.0
+        p, q, v = f.arrays(order)
+        np.testing.assert_array_equal(v, [True, False, True, False])
+        np.testing.assert_allclose(p[[0, 2]], POS[[2, 0]], atol=1e-6)
+        np.testing.assert_allclose(np.abs(np.sum(q[[0, 2]] * QUAT[[2, 0]], axis=1)), 1.0, atol=1e-6)
+        assert np.isnan(p[[1, 3]]).all() and np.isnan(q[[1, 3]]).all()
+    last = frames[-1]
+    assert not last.bodies["cf2"].valid  # the lazily built dict says the same
+    np.testing.assert_allclose(last.bodies["cf1"].position, POS[0], atol=1e-6)
