@@ -31,7 +31,8 @@ from swarm.errors import GeometryFault, UserError
 from swarm.flight_config import FlightConfig, Limits, RelayMocap
 from swarm.formation import f_of_positions
 from swarm.kinematic import settling_time
-from swarm.link import MODE_NAMES, VehicleLink, mavlink
+from swarm.link import MASK_VELOCITY_YAW, MODE_NAMES, VehicleLink, mavlink
+from swarm.mavpack import SetpointSender
 from swarm.mocap.health import MocapHealth
 from swarm.recorder import RunRecorder
 
@@ -344,25 +345,12 @@ class FlightDaemon:
 
     def _on_frame(self, fr, latest: bool = True) -> None:
         """One mocap frame: update the poses; in the formation phase run the law and send setpoints
-        first, record afterwards (the latency is to the last setpoint datagram)."""
-        t_arrival = getattr(fr, "received", None) or time.perf_counter()
+        first; the velocity estimate and the records afterwards (the latency is to the last setpoint)."""
+        t_arrival = fr.received or time.perf_counter()
         t = self.clock.at(fr.t) if self.clock.ready else 0.0
-        n = self.f.n
-        pos = np.full((n, 3), np.nan)
-        quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
-        valid = np.zeros(n, dtype=bool)
-        get = fr.bodies.get
-        for k, name in enumerate(self._body_names):
-            bp = get(name)
-            if bp is not None and bp.valid:
-                pos[k], quat[k], valid[k] = bp.position, bp.quaternion, True
+        pos, quat, valid = fr.arrays(self._body_names)  # stacked, in agent order (a cached index)
         ok = self.health.check(t, pos, quat, valid) if self.clock.ready else valid
         self.pos[ok], self.quat[ok], self.seen[ok] = pos[ok], quat[ok], t
-        span = t - self._vref_t  # velocity over >= 50 ms, so frame-time jitter does not make spikes
-        upd = ok & (span >= 0.05)
-        good = upd & (span < 0.5)
-        self.vel[good] = (pos[good] - self._vref_p[good]) / span[good, None]
-        self._vref_t[upd], self._vref_p[upd] = t, pos[upd]
         self.frames += 1
         self._last_frame_wall = time.monotonic()
         if not latest:
@@ -376,6 +364,11 @@ class FlightDaemon:
                 if v.braking:
                     self._send_hold(v, min(max(t - self._brake_t, 0.0), 0.1))
             self._brake_t = t
+        span = t - self._vref_t  # velocity over >= 50 ms, so frame-time jitter does not make spikes
+        upd = ok & (span >= 0.05)
+        good = upd & (span < 0.5)
+        self.vel[good] = (pos[good] - self._vref_p[good]) / span[good, None]
+        self._vref_t[upd], self._vref_p[upd] = t, pos[upd]
         self._pending_mocap.append((t, fr.t, pos, quat, valid))
 
     def _flush_records(self) -> None:
@@ -427,6 +420,7 @@ class FlightDaemon:
             warm.step(p, 0.01)
         except GeometryFault:
             pass
+        SetpointSender([])  # compiles (or loads from numba's cache) the packer's kernels
 
     def _connect(self) -> None:
         self.phase = "connect"
@@ -450,6 +444,7 @@ class FlightDaemon:
             self.vehicles.append(Vehicle(k, a, link, vc.rigid_body, k in set(self.f.leaders),
                                          expected_heading=math.radians(getattr(vc, "heading_offset_deg", 0.0))))
             expected[a] = vc.mavlink
+        self._sender = SetpointSender([v.link for v in self.vehicles])  # the formation's batched setpoints
         self._event("phase", "connect", endpoints=expected)
         deadline = time.monotonic() + self.fc.connect_timeout
         while time.monotonic() < deadline:
@@ -801,6 +796,8 @@ class FlightDaemon:
         self._Ms = np.stack([v.M for v in self.vehicles])  # world -> each vehicle's NED frame
         self._F = np.asarray(self.f.followers, dtype=np.int64)
         self._L = np.asarray(self.f.leaders, dtype=np.int64)
+        self._all_k = np.arange(self.f.n)
+        self._yaw_hold = np.array([v.yaw_hold for v in self.vehicles])
         g = self.controller.gains
         self.rec.write_law({"gains": {"kp": g.kp, "ke": g.ke, "alpha": g.alpha, "v_max": g.v_max},
                             "local_frames": {a: self.local_frames[k].tolist() for k, a in enumerate(self.f.ids)}})
@@ -863,10 +860,10 @@ class FlightDaemon:
         grow = self._integrable(vw[L], e) & ~braking[L]
         self._integ[L] = np.clip(self._integ[L] + np.where(grow[:, None], e, 0.0) * step, -0.5, 0.5)
         vn = np.einsum("kij,kj->ki", self._Ms, self._clip(vw))
-        if not self.dry_run:
-            for v in self.vehicles:
-                if not v.braking:
-                    v.link.velocity_ned(int(v.link.state.time_boot_ms or 0), vn[v.k], v.yaw_hold)
+        if not self.dry_run:  # one packed batch (swarm.mavpack: byte-identical to pymavlink, ~2 us a vehicle)
+            go = self._all_k[~braking]
+            boot = np.fromiter((v.link.state.time_boot_ms or 0 for v in self.vehicles), np.int64, f.n)
+            self._sender.send(go, boot[go], MASK_VELOCITY_YAW, 0.0, vn[go], self._yaw_hold[go])
         if braking.any():
             for v in self.vehicles:
                 if v.braking:

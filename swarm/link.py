@@ -47,6 +47,13 @@ class TlogWriter:
                 self._f.write(struct.pack(">Q", usec) + bytes(buf))
                 self.count += 1
 
+    def write_block(self, block: bytes, count: int) -> None:
+        """Append ``count`` pre-built records (8-byte stamp + packet each; swarm.mavpack's batches)."""
+        with self._lock:
+            if self._f is not None:
+                self._f.write(block)
+                self.count += count
+
     def flush(self) -> None:
         with self._lock:
             if self._f is not None and self.count != getattr(self, "_flushed", -1):
@@ -96,7 +103,7 @@ class VehicleLink:
         self.tlog = tlog
         self.on_message = on_message
         self.state = VehicleState()
-        self.stats = dict(rx=0, tx=0, bad=0, other_sysid=0)
+        self.stats = dict(rx=0, tx=0, tx_err=0, tx_drop=0, bad=0, other_sysid=0)
         kw = dict(source_system=gcs_sysid, source_component=gcs_compid, dialect="ardupilotmega", autoreconnect=True)
         if baud is not None:
             kw["baud"] = baud

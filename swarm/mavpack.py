@@ -197,19 +197,8 @@ def _count(link: Any, key: str, n: int = 1) -> None:
 
 
 def write_tlog_block(tlog: Any, block: bytes, count: int) -> None:
-    """Append a pre-built block of tlog records (``count`` packets) under the writer's lock.
-
-    Uses ``TlogWriter.write_block(block, count)`` when the writer has it; otherwise writes to the
-    writer's file the way ``TlogWriter.write`` does (same lock, same counter).
-    """
-    write_block = getattr(tlog, "write_block", None)
-    if write_block is not None:
-        write_block(block, count)
-        return
-    with tlog._lock:
-        if tlog._f is not None:
-            tlog._f.write(block)
-            tlog.count += count
+    """Append a pre-built block of tlog records (``count`` packets): ``TlogWriter.write_block``."""
+    tlog.write_block(block, count)
 
 
 def _udp_destination(conn: Any) -> tuple:
