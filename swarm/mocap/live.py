@@ -48,6 +48,7 @@ import time
 from collections import deque
 from typing import Any, Iterator, Mapping
 
+import numba
 import numpy as np
 
 from swarm.errors import ConfigError, UserError
@@ -220,14 +221,8 @@ class RecordReader:
 def decode_frame(payload: memoryview | bytes, names: tuple[str, ...], up_axis: str,
                  received: float | None = None) -> PoseFrame | None:
     """The stacked world-frame :class:`PoseFrame` of one ``F`` payload (t, then k x 7 float64 in
-    the order of `names`); None if the payload does not fit `names` or its time is not finite.
-
-    A row is valid when all seven numbers are finite and the quaternion is not zero. The same
-    conversion as :func:`_to_world` of the normalised quaternion, fused for speed: one product
-    with the (7, 8) matrix of :func:`_record_map` gives the world position, the world quaternion
-    (the axis change is orthogonal: normalising after it is the same) and a row sum (finite only
-    if all seven numbers are).
-    """
+    the order of `names`, a tuple); None if the payload does not fit `names` or its time is not
+    finite. Rows are converted by :func:`_decode_rows` (the conversion of :func:`_to_world`)."""
     k = len(names)
     if len(payload) != 8 + 8 * FLOATS_PER_BODY * k:
         return None
@@ -235,12 +230,62 @@ def decode_frame(payload: memoryview | bytes, names: tuple[str, ...], up_axis: s
     if not math.isfinite(t):
         return None
     body = np.frombuffer(payload, dtype="<f8", count=FLOATS_PER_BODY * k, offset=8)
-    w = body.reshape(k, FLOATS_PER_BODY) @ _RECORD_MAPS[up_axis]
-    q = w[:, 3:7]
-    n2 = np.einsum("ij,ij->i", q, q)
-    ok = np.isfinite(w[:, 7] + n2) & (n2 > 0)
-    scale = np.copysign(np.where(ok, n2, 1.0) ** -0.5, q[:, 0])  # to unit length with w >= 0
-    return PoseFrame.from_arrays(t, names, w[:, :3], q * scale[:, None], ok, received=received)
+    p_map, q_map = _MAPS[up_axis]
+    pos, quat, ok = _decode_rows(body.reshape(k, FLOATS_PER_BODY), p_map, q_map)
+    return PoseFrame._of_stack(t, names, pos, quat, ok, received=received)
+
+
+@numba.njit(cache=True)
+def _decode_rows(body, p_map, q_map):  # pragma: no cover - compiled
+    """Rows (x, y, z, qw, qx, qy, qz) of a record -> world positions (k, 3), unit quaternions
+    (k, 4) with w >= 0, valid (k,): ``pos = p @ p_map``, ``quat = q @ q_map / |q|`` as
+    :func:`_to_world` computes them (the axis change is orthogonal: normalising after it is the
+    same). A row is valid when its seven numbers are finite and its quaternion is not zero;
+    invalid rows are NaN. One compiled loop: the numpy version was ~17 small calls per frame,
+    several microseconds each when the frame wakes a cold CPU."""
+    k = body.shape[0]
+    pos = np.empty((k, 3))
+    quat = np.empty((k, 4))
+    ok = np.empty(k, dtype=np.bool_)
+    for i in range(k):
+        finite = True
+        for j in range(7):
+            finite = finite and math.isfinite(body[i, j])
+        n2 = 0.0
+        for j in range(4):
+            v = 0.0
+            for m in range(4):
+                v += body[i, 3 + m] * q_map[m, j]
+            quat[i, j] = v
+            n2 += v * v
+        good = finite and n2 > 0.0 and math.isfinite(n2)
+        ok[i] = good
+        if good:
+            scale = 1.0 / math.sqrt(n2)
+            if quat[i, 0] < 0.0:
+                scale = -scale
+            for j in range(4):
+                quat[i, j] *= scale
+            for j in range(3):
+                v = 0.0
+                for m in range(3):
+                    v += body[i, m] * p_map[m, j]
+                pos[i, j] = v
+        else:
+            for j in range(3):
+                pos[i, j] = np.nan
+            for j in range(4):
+                quat[i, j] = np.nan
+    return pos, quat, ok
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the decoder, so the first frame does not pay it."""
+    names = ("a", "b")
+    raw = np.array([[1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0], [np.nan] * FLOATS_PER_BODY])
+    payload = encode_frame(0.0, raw)[HEADER.size:]
+    for up in axes.UP_AXES:
+        decode_frame(memoryview(payload), names, up)
 
 
 def _linear_maps(up_axis: str) -> tuple[np.ndarray, np.ndarray]:
@@ -250,19 +295,7 @@ def _linear_maps(up_axis: str) -> tuple[np.ndarray, np.ndarray]:
     return (axes.position_to_world(np.eye(3), up_axis, "m"), axes.quat_to_world(np.eye(4), up_axis))
 
 
-def _record_map(up_axis: str) -> np.ndarray:
-    """(7, 8): a record row (x, y, z, qw, qx, qy, qz) @ it = (world position, world quaternion,
-    sum of the row)."""
-    p_map, q_map = _linear_maps(up_axis)
-    m = np.zeros((FLOATS_PER_BODY, FLOATS_PER_BODY + 1))
-    m[:3, :3] = p_map
-    m[3:, 3:7] = q_map
-    m[:, 7] = 1.0
-    return m
-
-
 _MAPS = {up: _linear_maps(up) for up in axes.UP_AXES}
-_RECORD_MAPS = {up: _record_map(up) for up in axes.UP_AXES}
 
 
 def _to_world(pos: np.ndarray, quat: np.ndarray, up_axis: str) -> tuple[np.ndarray, np.ndarray]:
@@ -270,7 +303,7 @@ def _to_world(pos: np.ndarray, quat: np.ndarray, up_axis: str) -> tuple[np.ndarr
     one pose or stacks (k, 3) / (k, 4) of unit quaternions: Y-up (x, y, z) -> (x, -z, y),
     q -> q_c q q_c* with q_c the +90 deg rotation about x; quaternions returned with w >= 0.
     Evaluated as two small matrix products (:func:`_linear_maps`); new arrays either way
-    (:func:`decode_frame` fuses the same products into one)."""
+    (:func:`_decode_rows` computes the same for a whole record in one compiled loop)."""
     p_map, q_map = _MAPS[up_axis]
     pos = np.asarray(pos, dtype=float) @ p_map
     quat = np.asarray(quat, dtype=float) @ q_map
@@ -375,6 +408,7 @@ class LiveSource:
         )
         os.set_blocking(self._proc.stdout.fileno(), False)  # poll() reads until the pipe is empty
         try:
+            warm_up()  # while the child imports and connects
             msg = self._read_message(self.connect_timeout)
             if msg is None:
                 code = self._exit_code()

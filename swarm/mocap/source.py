@@ -82,6 +82,15 @@ class PoseFrame:
             keep = ok[:, None]
             pos = np.where(keep, pos, np.nan)
             quat = np.where(keep, quat, np.nan)
+        return cls._of_stack(t, names, pos, quat, ok, frame_number, received)
+
+    @classmethod
+    def _of_stack(cls, t: float, names: tuple[str, ...], pos: np.ndarray, quat: np.ndarray,
+                  ok: np.ndarray, frame_number: int | None = None,
+                  received: float | None = None) -> "PoseFrame":
+        """:meth:`from_arrays` without its checks, for a source (in this package) whose arrays
+        already are float (k, 3), (k, 4), bool (k,), NaN in every invalid row, with `names` a
+        tuple: a live source at 120-360 Hz skips five numpy calls per frame this way."""
         pos.setflags(write=False)
         quat.setflags(write=False)
         ok.setflags(write=False)
