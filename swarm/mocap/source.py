@@ -133,7 +133,10 @@ class PoseFrame:
         frame_names, pos, quat, ok = stack
         if not frame_names:
             return _arrays_of_bodies({}, names)
-        idx, missing = _index(frame_names, names if type(names) is tuple else tuple(names))
+        if type(names) is tuple:
+            idx, missing = _index(frame_names, names)
+        else:  # a fresh tuple each call: only its content can match
+            idx, missing = _index(frame_names, tuple(names), by_id=False)
         p, q, v = pos.take(idx, axis=0), quat.take(idx, axis=0), ok.take(idx)
         if missing is not None:
             p[missing] = np.nan
@@ -172,12 +175,14 @@ _BY_CONTENT: dict[tuple[tuple[str, ...], tuple[str, ...]], tuple[np.ndarray, np.
 _CACHE_MAX = 256
 
 
-def _index(frame_names: tuple[str, ...],
-           names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray | None]:
-    """Row of each of `names` in `frame_names` (0 where missing, flagged in the mask)."""
-    hit = _BY_ID.get((id(frame_names), id(names)))
-    if hit is not None and hit[0] is frame_names and hit[1] is names:
-        return hit[2], hit[3]
+def _index(frame_names: tuple[str, ...], names: tuple[str, ...],
+           by_id: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """Row of each of `names` in `frame_names` (0 where missing, flagged in the mask). With
+    `by_id` False the identity cache is neither read nor filled (`names` is a throwaway tuple)."""
+    if by_id:
+        hit = _BY_ID.get((id(frame_names), id(names)))
+        if hit is not None and hit[0] is frame_names and hit[1] is names:
+            return hit[2], hit[3]
     entry = _BY_CONTENT.get((frame_names, names))
     if entry is None:
         row = {name: i for i, name in enumerate(frame_names)}
@@ -188,9 +193,10 @@ def _index(frame_names: tuple[str, ...],
         if len(_BY_CONTENT) >= _CACHE_MAX:
             _BY_CONTENT.clear()
         _BY_CONTENT[(frame_names, names)] = entry
-    if len(_BY_ID) >= _CACHE_MAX:
-        _BY_ID.clear()
-    _BY_ID[(id(frame_names), id(names))] = (frame_names, names, *entry)
+    if by_id:
+        if len(_BY_ID) >= _CACHE_MAX:
+            _BY_ID.clear()
+        _BY_ID[(id(frame_names), id(names))] = (frame_names, names, *entry)
     return entry
 
 

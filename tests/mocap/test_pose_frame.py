@@ -139,3 +139,18 @@ def test_existing_constructions_keep_working():
 def test_shape_mistakes_are_value_errors():
     with pytest.raises(ValueError, match="2 names"):
         PoseFrame.from_arrays(0.0, ["a", "b"], np.zeros((3, 3)), np.zeros((2, 4)), np.ones(2, bool))
+
+
+def test_lists_of_names_do_not_fill_the_identity_cache():
+    from swarm.mocap import source
+
+    names, pos, quat, valid = random_stack(np.random.default_rng(4), 5, p_lost=0.0)
+    frame = PoseFrame.from_arrays(0.0, names, pos, quat, valid)
+    source._BY_ID.clear()
+    for _ in range(10):
+        np.testing.assert_array_equal(frame.arrays(list(reversed(names)))[0], pos[::-1])
+    assert not source._BY_ID
+    order = tuple(reversed(names))
+    for _ in range(10):
+        frame.arrays(order)
+    assert len(source._BY_ID) == 1
