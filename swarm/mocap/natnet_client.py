@@ -525,7 +525,8 @@ class NatNetSource:
     reconnect: iteration re-connects (within connect_timeout) instead of raising on a stalled
         stream; :meth:`poll` / :meth:`maintain` re-send NAT_CONNECT every frame_timeout of silence.
 
-    Counters: ``frames`` (handed out), ``bad`` (malformed or foreign datagrams, ``last_error`` says
+    Counters: ``datagrams`` read by poll() = ``frames`` (handed out) + ``bad`` + ``stale`` +
+    ``ignored``; ``bad`` (malformed or foreign datagrams, ``last_error`` says
     why), ``stale`` (frame number not newer than the last one, skipped), ``resyncs`` (the
     STALE_RESYNC-th stale frame in a row, taken: the stream went on), ``ignored`` (well-formed
     server messages other than frames), ``restarts`` (iteration re-connects), ``modeldef_requests``.
@@ -577,7 +578,8 @@ class NatNetSource:
         self.group: str | None = None  # the multicast group joined, None in unicast
         self.descriptions: dict[int, RigidBodyDescription] = {}
         self.unknown_ids: set[int] = set()
-        self.frames = self.bad = self.stale = self.ignored = self.restarts = self.resyncs = 0
+        self.datagrams = self.frames = self.bad = self.stale = self.ignored = 0
+        self.restarts = self.resyncs = 0
         self.modeldef_requests = 0
         self.last_error: str | None = None
         self.last_frame_number: int | None = None
@@ -588,6 +590,7 @@ class NatNetSource:
         self._known_rows = np.zeros(0, dtype=np.intp)
         self._last_keepalive = self._last_modeldef = -math.inf
         self._modeldef_pending = False
+        self._connect_pending = False
         self._last_frame_t = time.monotonic()
         self._last_connect = -math.inf
         self._connect()
@@ -789,8 +792,10 @@ class NatNetSource:
         """Every datagram waiting (at most MAX_DATAGRAMS_PER_POLL), without blocking, decoded into
         stacked :class:`PoseFrame` objects: ``t`` = ``time.monotonic()`` and ``received`` =
         ``time.perf_counter()`` at its ``recv``, ``frame_number`` = NatNet's. Malformed, foreign
-        and stale datagrams are counted and skipped; nothing a datagram holds raises. Also does
-        the housekeeping of :meth:`maintain`."""
+        and stale datagrams are counted and skipped; nothing a datagram holds raises. A
+        NAT_MODELDEF or NAT_SERVERINFO is taken only while this source awaits one (a refresh, a
+        re-sent NAT_CONNECT), so stray ones cannot change the decoding. Also does the upkeep of
+        :meth:`maintain`."""
         frames: list[PoseFrame] = []
         sock = self._data
         if sock is None:
@@ -806,6 +811,7 @@ class NatNetSource:
                 break
             received = time.perf_counter()
             t = time.monotonic()
+            self.datagrams += 1
             frame = self._datagram(n, t, received)
             if frame is not None:
                 frames.append(frame)
@@ -822,10 +828,10 @@ class NatNetSource:
         try:
             if mid == NAT_FRAMEOFDATA:
                 return self._frame(parse_frame(buf, self.version, n), t, received)
-            if mid == NAT_MODELDEF:
+            if mid == NAT_MODELDEF and self._modeldef_pending:
                 if not self._take_model_def(n):
                     return None
-            elif mid == NAT_SERVERINFO:
+            elif mid == NAT_SERVERINFO and self._connect_pending:
                 self._server_info_again(n)
             elif mid in SERVER_MESSAGES:
                 _header(buf, n, mid)
@@ -841,11 +847,16 @@ class NatNetSource:
         self.last_error = f"{type(e).__name__}: {e}"
 
     def _server_info_again(self, n: int) -> None:
-        """A NAT_SERVERINFO while streaming (the answer to a re-sent NAT_CONNECT)."""
+        """The answer to a NAT_CONNECT re-sent by :meth:`maintain`: the server may have restarted
+        (its frame numbers too), maybe with another NatNet version."""
         info = parse_server_info(self._buf, n)
+        if info.version < (3, 0):
+            raise NatNetFormatError(f"NAT_SERVERINFO of NatNet {info.version}")
+        self._connect_pending = False
+        self.last_frame_number = None
         if info.version != self.version:
             self._take_server_info(info)
-            self.last_frame_number = None
+            self._last_modeldef = -math.inf
             self._want_model_def(time.monotonic())
 
     def _frame(self, fr: NatNetFrame, t: float, received: float) -> PoseFrame | None:
@@ -892,11 +903,12 @@ class NatNetSource:
             sel = rows >= 0
             r = rows[sel]
             sub = rb[sel]
-            pos[r] = sub["pos"]
-            quat[r] = sub["quat"][:, _WXYZ]
             tracked[r] = (sub["params"] & 1) != 0
-        norm = np.sqrt(np.einsum("ij,ij->i", quat, quat))
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", over="ignore"):  # garbage may hold signalling NaNs
+            if len(rb):
+                pos[r] = sub["pos"]
+                quat[r] = sub["quat"][:, _WXYZ]
+            norm = np.sqrt(np.einsum("ij,ij->i", quat, quat))
             valid = tracked & np.isfinite(pos).all(axis=1) & (np.abs(norm - 1.0) < QUAT_NORM_TOLERANCE)
         quat /= np.where(valid, norm, 1.0)[:, None]
         if self._maps is not None:
@@ -933,6 +945,7 @@ class NatNetSource:
         if self.reconnect and now - self._last_frame_t >= self.frame_timeout \
                 and now - self._last_connect >= self.frame_timeout:
             self._last_connect = now
+            self._connect_pending = True
             self._send(self._command_socket(), CONNECT_PACKET)
 
     def _drain_command_socket(self) -> None:
