@@ -498,6 +498,115 @@ def axis_maps(up_axis: str) -> tuple[np.ndarray, np.ndarray] | None:
     return p, q
 
 
+def record_maps(up_axis: str) -> np.ndarray:
+    """(7, 7) M with ``[x, y, z, w, qx, qy, qz]_world = [x, y, z, qx, qy, qz, qw]_record @ M``:
+    NatNet's record order to the project's, through :func:`axis_maps` (a signed permutation for
+    both up axes, so NaN stays in its own row and finite values are exact)."""
+    m = np.zeros((7, 7))
+    maps = axis_maps(up_axis)
+    p, q = (np.eye(3), np.eye(4)) if maps is None else maps
+    m[:3, :3] = p
+    m[3 + _WXYZ, 3:] = q  # the record's qw, qx, qy, qz are the quaternion's w, x, y, z
+    return m
+
+
+class _Plan(NamedTuple):
+    """How the records of one id sequence map to rows: record of each row (0 where absent),
+    rows present (None: all), ids not described (None: none)."""
+
+    take: np.ndarray
+    present: np.ndarray | None
+    unknown: np.ndarray | None
+
+
+class BodyDecoder:
+    """Rigid-body records of NAT_FRAMEOFDATA -> stacked world-frame :class:`PoseFrame` rows in a
+    fixed body order, without a Python loop per body.
+
+    names: the rigid body names of the rows. up_axis: what the server streams. The streaming id
+    -> row map comes from the model definitions (:meth:`describe`); a record whose id they do not
+    describe is reported by :meth:`pose_frame`, one described but not among `names` is ignored.
+    The map of each record id sequence is built once and cached (Motive streams the same bodies
+    in the same order frame after frame), so a frame costs one row gather of the raw records,
+    one float32 -> float64 conversion and one (k, 7) @ (7, 7) product for order and axes.
+    """
+
+    _PLANS_MAX = 64
+
+    def __init__(self, names: tuple[str, ...], up_axis: str):
+        self.names = tuple(names)
+        self.matrix = record_maps(up_axis)
+        self.ids = np.zeros(0, dtype=np.int32)  # described streaming ids, sorted
+        self.rows = np.zeros(0, dtype=np.intp)  # their rows in `names`, -1 if not configured
+        self._plans: dict[bytes, _Plan] = {}
+
+    def describe(self, descriptions: Mapping[int, RigidBodyDescription]) -> None:
+        row = {name: i for i, name in enumerate(self.names)}
+        ids = sorted(descriptions)
+        self.ids = np.array(ids, dtype=np.int32)
+        self.rows = np.array([row.get(descriptions[i].name, -1) for i in ids], dtype=np.intp)
+        self._plans.clear()
+
+    def _plan(self, ids: np.ndarray, key: bytes) -> _Plan:
+        k, known = len(self.names), self.ids
+        if len(known):
+            j = np.minimum(np.searchsorted(known, ids), len(known) - 1)
+            hit = known[j] == ids
+            rows = np.where(hit, self.rows[j], -1)
+        else:
+            hit = np.zeros(len(ids), dtype=bool)
+            rows = np.full(len(ids), -1)
+        take = np.zeros(k, dtype=np.intp)
+        present = np.zeros(k, dtype=bool)
+        for rec in np.flatnonzero(rows >= 0)[::-1]:  # once per id sequence; the first record wins
+            take[rows[rec]], present[rows[rec]] = rec, True
+        plan = _Plan(take, None if present.all() else present,
+                     None if hit.all() else ids[~hit].copy())
+        if len(self._plans) >= self._PLANS_MAX:
+            self._plans.clear()
+        self._plans[key] = plan
+        return plan
+
+    def pose_frame(self, fr: NatNetFrame, t: float,
+                   received: float | None) -> tuple[PoseFrame, np.ndarray | None]:
+        """(the frame, streaming ids the model definitions do not describe or None).
+
+        valid = tracked (params bit 0), finite, and a unit quaternion to QUAT_NORM_TOLERANCE
+        (normalised); rows not streamed are invalid. Quaternions come out [w, x, y, z], w >= 0."""
+        rb = fr.bodies
+        n, k = len(rb), len(self.names)
+        if n == 0:
+            nan = np.full((k, 7), np.nan)
+            return PoseFrame.from_arrays(t, self.names, nan[:, :3], nan[:, 3:], np.zeros(k, bool),
+                                         frame_number=fr.frame_number, received=received), None
+        ids = rb["id"]
+        key = ids.tobytes()
+        plan = self._plans.get(key) or self._plan(ids, key)
+        stride = rb.dtype.itemsize
+        block = rb.view(np.uint8).reshape(n, stride).take(plan.take, axis=0)  # (k, stride) rows
+        raw = np.ndarray((k, 7), "<f4", block, 4, (stride, 4))  # x y z qx qy qz qw
+        params = np.ndarray((k,), "<i2", block, 36, (stride,))
+        finite = np.isfinite(raw)
+        if finite.all():
+            out = raw.astype(np.float64) @ self.matrix
+            valid = (params & 1).astype(bool)
+        else:
+            with np.errstate(invalid="ignore", over="ignore"):  # garbage may hold signalling NaNs
+                out = raw.astype(np.float64) @ self.matrix
+            valid = (params & 1).astype(bool) & finite.all(axis=1)
+        if plan.present is not None:
+            valid &= plan.present
+        q = out[:, 3:]
+        norm = np.sqrt(np.einsum("ij,ij->i", q, q))
+        valid &= np.abs(norm - 1.0) < QUAT_NORM_TOLERANCE
+        if not valid.all():  # (an untracked body's quaternion may be zero: no 0/0 here)
+            norm = np.where(valid, norm, 1.0)
+        q /= np.copysign(norm, q[:, 0])[:, None]  # unit, w >= 0 (invalid rows: NaN later)
+        frame = PoseFrame.from_arrays(t, self.names, out[:, :3], q, valid,
+                                      frame_number=fr.frame_number, received=received)
+        return frame, plan.unknown
+
+
 # ---------------------------------------------------------------------------------------------
 # The source
 
@@ -566,7 +675,7 @@ class NatNetSource:
         self.frame_timeout = _positive(frame_timeout, "frame_timeout")
         self.reconnect = bool(reconnect)
         self.host = f"{self.hostname}:{self.port_command}"
-        self._maps = axis_maps(self.up_axis)
+        self._decoder = BodyDecoder(self.names, self.up_axis)
         self._buf = bytearray(RECV_BUFFER)
         self._data: socket.socket | None = None
         self._cmd: socket.socket | None = None  # multicast only; unicast commands use _data
@@ -586,8 +695,6 @@ class NatNetSource:
         self.last_timestamp: float | None = None
         self.last_stamps: tuple[int, int, int] | None = None
         self._stale_run = 0
-        self._known_ids = np.zeros(0, dtype=np.int32)
-        self._known_rows = np.zeros(0, dtype=np.intp)
         self._last_keepalive = self._last_modeldef = -math.inf
         self._modeldef_pending = False
         self._connect_pending = False
@@ -760,11 +867,7 @@ class NatNetSource:
             self._count_bad(e)
             return False
         self.descriptions = {d.id: d for d in descs}
-        row = {name: i for i, name in enumerate(self.names)}
-        ids = np.array(sorted(self.descriptions), dtype=np.int64)
-        self._known_ids = ids.astype(np.int32)
-        self._known_rows = np.array([row.get(self.descriptions[i].name, -1) for i in ids],
-                                    dtype=np.intp)
+        self._decoder.describe(self.descriptions)
         self.unknown_ids.clear()
         self._modeldef_pending = False
         return True
@@ -869,7 +972,10 @@ class NatNetSource:
                 return None
             self.resyncs += 1  # the stream went on from a bogus or restarted frame number
         self._stale_run = 0
-        frame = self._pose_frame(fr, t, received)
+        frame, unknown = self._decoder.pose_frame(fr, t, received)
+        if unknown is not None:
+            self.unknown_ids.update(unknown.tolist())
+            self._want_model_def(t)
         self.last_frame_number = fn
         self.last_timestamp = fr.timestamp
         self.last_stamps = fr.stamps
@@ -878,45 +984,6 @@ class NatNetSource:
         if fr.params & 0x02:  # tracked models changed
             self._want_model_def(t)
         return frame
-
-    def _pose_frame(self, fr: NatNetFrame, t: float, received: float) -> PoseFrame:
-        """Rows in the configured order, converted to the Z-up world; valid = tracked (params bit
-        0), finite and a unit quaternion (to QUAT_NORM_TOLERANCE)."""
-        rb = fr.bodies
-        k = len(self.names)
-        pos = np.full((k, 3), np.nan)
-        quat = np.full((k, 4), np.nan)
-        tracked = np.zeros(k, dtype=bool)
-        if len(rb):
-            ids = rb["id"]
-            known = self._known_ids
-            if len(known):
-                j = np.minimum(np.searchsorted(known, ids), len(known) - 1)
-                hit = known[j] == ids
-                rows = np.where(hit, self._known_rows[j], -1)
-            else:
-                hit = np.zeros(len(ids), dtype=bool)
-                rows = np.full(len(ids), -1)
-            if not hit.all():
-                self.unknown_ids.update(int(i) for i in ids[~hit])
-                self._want_model_def(t)
-            sel = rows >= 0
-            r = rows[sel]
-            sub = rb[sel]
-            tracked[r] = (sub["params"] & 1) != 0
-        with np.errstate(invalid="ignore", over="ignore"):  # garbage may hold signalling NaNs
-            if len(rb):
-                pos[r] = sub["pos"]
-                quat[r] = sub["quat"][:, _WXYZ]
-            norm = np.sqrt(np.einsum("ij,ij->i", quat, quat))
-            valid = tracked & np.isfinite(pos).all(axis=1) & (np.abs(norm - 1.0) < QUAT_NORM_TOLERANCE)
-        quat /= np.where(valid, norm, 1.0)[:, None]
-        if self._maps is not None:
-            pos = pos @ self._maps[0]
-            quat = quat @ self._maps[1]
-        quat = np.where(quat[:, :1] < 0, -quat, quat)
-        return PoseFrame.from_arrays(t, self.names, pos, quat, valid, frame_number=fr.frame_number,
-                                     received=received)
 
     # -- housekeeping -------------------------------------------------------------------------
     def _want_model_def(self, now: float) -> None:

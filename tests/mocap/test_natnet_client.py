@@ -503,6 +503,59 @@ def test_server_info_fields_present_or_absent():
         nn.parse_server_info(struct.pack("<HH", 1, 100) + bytes(100))
 
 
+@pytest.mark.parametrize("up_axis", ["y", "z"])
+def test_record_maps_are_the_axes_module_conversion(up_axis):
+    """[x y z qx qy qz qw] @ M = position and [w x y z] quaternion through swarm.mocap.axes."""
+    rng = np.random.default_rng(17)
+    p = rng.normal(size=(50, 3))
+    q = random_quats(rng, 50)
+    out = np.hstack([p, q[:, [1, 2, 3, 0]]]) @ nn.record_maps(up_axis)
+    np.testing.assert_allclose(out[:, :3], axes.position_to_world(p, up_axis, "m"), atol=1e-15)
+    np.testing.assert_allclose(out[:, 3:], axes.quat_to_world(q, up_axis), atol=1e-15)
+
+
+def test_decoder_follows_the_id_order_of_every_frame():
+    """Record order changing frame to frame, bodies left out, unknown and unconfigured ids,
+    NaN, zero and non-unit quaternions: each frame decoded on its own terms (the cached id ->
+    row plans are keyed by the id sequence)."""
+    rng = np.random.default_rng(18)
+    names = ("a", "b", "c")
+    dec = nn.BodyDecoder(names, "z")
+    dec.describe({7: nn.RigidBodyDescription(7, "a", -1, (0, 0, 0)),
+                  2: nn.RigidBodyDescription(2, "b", -1, (0, 0, 0)),
+                  9: nn.RigidBodyDescription(9, "c", -1, (0, 0, 0)),
+                  4: nn.RigidBodyDescription(4, "other", -1, (0, 0, 0))})
+    id_of = {"a": 7, "b": 2, "c": 9}
+    for j in range(60):
+        streamed = [nm for nm in names if rng.random() < 0.8]
+        extra = [4] if rng.random() < 0.5 else []
+        unknown = [55] if rng.random() < 0.3 else []
+        ids = [id_of[nm] for nm in streamed] + extra + unknown
+        order = rng.permutation(len(ids))
+        ids = [ids[o] for o in order]
+        pos = rng.normal(size=(len(ids), 3))
+        q = random_quats(rng, len(ids))
+        if len(ids) and rng.random() < 0.3:
+            q[0] = [np.nan, 0, 0, 1] if rng.random() < 0.5 else [0, 0, 0, 0]
+        if len(ids) > 1 and rng.random() < 0.3:
+            q[1] *= 1.5
+        fr = nn.parse_frame(frame_packet(j + 1, ids, pos, q, [True] * len(ids), 0.0), (4, 1))
+        frame, unk = dec.pose_frame(fr, 0.0, None)
+        assert (unk is None and not unknown) or unk.tolist() == unknown
+        p_out, q_out, v_out = frame.arrays(names)
+        for r, nm in enumerate(names):
+            if nm not in streamed:
+                assert not v_out[r]
+                continue
+            rec = ids.index(id_of[nm])
+            good = np.isfinite(q[rec]).all() and abs(np.linalg.norm(q[rec]) - 1) < 1e-2
+            assert v_out[r] == good
+            if good:
+                np.testing.assert_allclose(p_out[r], pos[rec], atol=1e-6)
+                assert 1 - same_rotation(q_out[r:r + 1], q[rec:rec + 1, [3, 0, 1, 2]])[0] < 1e-7
+    assert 1 < len(dec._plans) <= dec._PLANS_MAX
+
+
 def test_axis_maps_are_the_axes_module_conversion():
     rng = np.random.default_rng(12)
     p = rng.normal(size=(50, 3))
