@@ -415,6 +415,28 @@ def _skip_channels(data, off: int, end: int) -> int:
     return off
 
 
+_RUNS = {k: struct.Struct(f"<{k}i") for k in (2, 4, 10)}
+
+
+def _empty_run(data, off: int, end: int, k: int) -> bool:
+    """True when `k` i32 counts of empty sections follow at `off` (one unpack: what a stream of
+    rigid bodies only looks like; anything else takes the section-by-section walk)."""
+    st = _RUNS[k]
+    return off + st.size <= end and not any(st.unpack_from(data, off))
+
+
+def _skip_sized_run(data, off: int, end: int, k: int) -> int:
+    """Offset past `k` NatNet >= 4.1 sections; one unpack when all are empty (byte size 0)."""
+    st = _RUNS[2 * k]
+    if off + st.size <= end:
+        v = st.unpack_from(data, off)
+        if not any(v[1::2]) and min(v[0::2]) >= 0:
+            return off + st.size
+    for _ in range(k):
+        off = _skip_sized(data, off, end)
+    return off
+
+
 _RB_DTYPES: dict[int, np.dtype] = {}
 
 
@@ -445,8 +467,7 @@ def parse_frame(data, version: tuple[int, int], n: int | None = None) -> NatNetF
     (frame_number,) = _I32.unpack_from(data, 4)
     off = 8
     if sized:
-        off = _skip_sized(data, off, n)  # marker sets
-        off = _skip_sized(data, off, n)  # legacy unlabeled markers
+        off = _skip_sized_run(data, off, n, 2)  # marker sets, legacy unlabeled markers
         nrb, size, off = _sized(data, off, n)
         if nrb:
             stride = size // nrb
@@ -458,18 +479,24 @@ def parse_frame(data, version: tuple[int, int], n: int | None = None) -> NatNetF
             stride = RB_RECORD_SIZE
         rb_off = off
         off += size
-        for _ in range(5):  # skeletons, assets, labeled markers, force plates, devices
-            off = _skip_sized(data, off, n)
+        # skeletons, assets, labeled markers, force plates, devices
+        off = _skip_sized_run(data, off, n, 5)
     else:
-        off = _skip_marker_sets(data, off, n)
-        off = _skip_fixed(data, off, n, 12)  # legacy unlabeled markers
+        if _empty_run(data, off, n, 2):  # marker sets, legacy unlabeled markers
+            off += 8
+        else:
+            off = _skip_marker_sets(data, off, n)
+            off = _skip_fixed(data, off, n, 12)
         nrb, off = _count(data, off, n, RB_RECORD_SIZE)
         stride, rb_off = RB_RECORD_SIZE, off
         off += nrb * RB_RECORD_SIZE
-        off = _skip_skeletons(data, off, n)
-        off = _skip_fixed(data, off, n, LABELED_MARKER_SIZE)
-        off = _skip_channels(data, off, n)  # force plates
-        off = _skip_channels(data, off, n)  # devices
+        if _empty_run(data, off, n, 4):  # skeletons, labeled markers, force plates, devices
+            off += 16
+        else:
+            off = _skip_skeletons(data, off, n)
+            off = _skip_fixed(data, off, n, LABELED_MARKER_SIZE)
+            off = _skip_channels(data, off, n)  # force plates
+            off = _skip_channels(data, off, n)  # devices
     _need(off, _SUFFIX3.size, n)
     _tc, _sub, timestamp, s0, s1, s2 = _SUFFIX3.unpack_from(data, off)
     off += _SUFFIX3.size + (8 if sized else 0)  # [precision seconds, fraction]
@@ -499,9 +526,10 @@ def axis_maps(up_axis: str) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def record_maps(up_axis: str) -> np.ndarray:
-    """(7, 7) M with ``[x, y, z, w, qx, qy, qz]_world = [x, y, z, qx, qy, qz, qw]_record @ M``:
-    NatNet's record order to the project's, through :func:`axis_maps` (a signed permutation for
-    both up axes, so NaN stays in its own row and finite values are exact)."""
+    """(7, 7) M with ``[position x y z, quaternion w x y z]_world = [x, y, z, qx, qy, qz,
+    qw]_record @ M``: NatNet's record order to the project's, through :func:`axis_maps`. M is a
+    signed permutation for both up axes: finite values map exactly, and a NaN spoils only its own
+    body's row (which is invalid anyway)."""
     m = np.zeros((7, 7))
     maps = axis_maps(up_axis)
     p, q = (np.eye(3), np.eye(4)) if maps is None else maps
@@ -582,18 +610,18 @@ class BodyDecoder:
         ids = rb["id"]
         key = ids.tobytes()
         plan = self._plans.get(key) or self._plan(ids, key)
-        stride = rb.dtype.itemsize
-        block = rb.view(np.uint8).reshape(n, stride).take(plan.take, axis=0)  # (k, stride) rows
-        raw = np.ndarray((k, 7), "<f4", block, 4, (stride, 4))  # x y z qx qy qz qw
-        params = np.ndarray((k,), "<i2", block, 36, (stride,))
+        records = rb.view(np.uint8).reshape(n, rb.dtype.itemsize)
+        # the rows' x y z qx qy qz qw, gathered into an aligned (k, 7) float32 array, and the low
+        # byte of their params (bit 0: tracking valid)
+        raw = records[:, 4:32].take(plan.take, axis=0).view("<f4")
+        valid = (records[:, 36].take(plan.take) & 1).view(bool)
         finite = np.isfinite(raw)
         if finite.all():
-            out = raw.astype(np.float64) @ self.matrix
-            valid = (params & 1).astype(bool)
+            out = raw @ self.matrix  # float64
         else:
             with np.errstate(invalid="ignore", over="ignore"):  # garbage may hold signalling NaNs
-                out = raw.astype(np.float64) @ self.matrix
-            valid = (params & 1).astype(bool) & finite.all(axis=1)
+                out = raw @ self.matrix
+            valid &= finite.all(axis=1)
         if plan.present is not None:
             valid &= plan.present
         q = out[:, 3:]
@@ -745,6 +773,7 @@ class NatNetSource:
         if group is not None:
             self._cmd, self.group = first, group
             self._data = self._bind_multicast(port, group)
+            first.setblocking(False)
         elif not unicast_known:
             self._send(first, DISCONNECT_PACKET)
             first.close()
@@ -752,6 +781,8 @@ class NatNetSource:
             self._take_server_info(self._await_server_info(self._data, deadline))
         self.receive_port = self._data.getsockname()[1]
         self._data.setblocking(False)
+        self._waiting = select.poll()
+        self._waiting.register(self._data, select.POLLIN)
 
     def _udp(self) -> socket.socket:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -903,7 +934,7 @@ class NatNetSource:
         sock = self._data
         if sock is None:
             return frames
-        recv_into, buf = sock.recv_into, self._buf
+        recv_into, buf, waiting = sock.recv_into, self._buf, self._waiting.poll
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
                 n = recv_into(buf)
@@ -918,6 +949,8 @@ class NatNetSource:
             frame = self._datagram(n, t, received)
             if frame is not None:
                 frames.append(frame)
+            if not waiting(0):  # (cheaper than the EAGAIN of one more recv, raised and caught)
+                break
         self.maintain()
         return frames
 
@@ -1017,7 +1050,6 @@ class NatNetSource:
 
     def _drain_command_socket(self) -> None:
         sock = self._cmd
-        sock.setblocking(False)
         while True:
             try:
                 n = sock.recv_into(self._buf)
