@@ -11,7 +11,10 @@ with exactly one frame (wake-ups with two or more are counted, not mixed in). Bo
 circle; every body must be valid in every frame.
 
 ``--live`` measures :class:`swarm.mocap.live.LiveSource` (libmotioncapture in its child process)
-the same way in the same run, for comparison (as benchmarks/bench_mocap_live.py does).
+the same way in the same run, for comparison (as benchmarks/bench_mocap_live.py does). The "hop"
+columns are ``frame.received - frame.t`` (both CLOCK_MONOTONIC on Linux): for LiveSource the
+child-to-parent delay after libmotioncapture's receive; for NatNetSource both are read right
+after the ``recv_into``, so it is ~0 by construction (what the in-process client removes).
 
 A second table gives the decoding warm: the same NAT_FRAMEOFDATA datagram decoded back to back
 from memory (no socket, no sleep between frames); the live numbers include the cold CPU of a
@@ -103,6 +106,7 @@ def run_loop(src, order: tuple[str, ...], seconds: float) -> dict:
     """Select on the source, poll, build the arrays; CPU per wake-up with one frame."""
     fd = src.fileno()
     cpu_one: list[float] = []
+    hops: list[float] = []
     multi = frames = 0
     t_first = t_last = None
     thread_time = time.thread_time
@@ -119,6 +123,7 @@ def run_loop(src, order: tuple[str, ...], seconds: float) -> dict:
         frames += len(got)
         if frames <= WARMUP_FRAMES or not got:
             continue
+        hops.extend(f.received - f.t for f in got)
         if t_first is None:
             t_first = got[0].t
             deadline = time.monotonic() + seconds
@@ -135,7 +140,8 @@ def run_loop(src, order: tuple[str, ...], seconds: float) -> dict:
     rate = (frames - WARMUP_FRAMES - 1) / (t_last - t_first)
     return {"wakeups": len(us), "multi_frame_wakeups": multi, "rate_hz": rate,
             "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
-            "max_us": float(us.max()), "bad": getattr(src, "bad", 0),
+            "max_us": float(us.max()), "hop_median_us": float(np.median(hops) * 1e6),
+            "hop_p99_us": float(np.percentile(hops, 99) * 1e6), "bad": getattr(src, "bad", 0),
             "stale": getattr(src, "stale", 0)}
 
 
@@ -199,7 +205,7 @@ def main() -> None:
           f"{args.natnet}, server in its own process, {args.seconds:g} s per case "
           "(main-thread CPU, us)")
     print(f"{'bodies':>6} {'path':>7} {'median':>8} {'p99':>8} {'max':>8} {'wake-ups':>9} "
-          f"{'multi':>6} {'rate Hz':>8} {'bad':>4} {'stale':>5}")
+          f"{'multi':>6} {'rate Hz':>8} {'bad':>4} {'stale':>5} {'hop p50':>8} {'hop p99':>8}")
     for k in args.bodies:
         for label, opener in paths:
             r = measure(opener, k, args.seconds, args.up_axis, args.natnet)
@@ -207,7 +213,8 @@ def main() -> None:
             results.append(r)
             print(f"{k:6d} {label:>7} {r['median_us']:8.1f} {r['p99_us']:8.1f} {r['max_us']:8.1f} "
                   f"{r['wakeups']:9d} {r['multi_frame_wakeups']:6d} {r['rate_hz']:8.1f} "
-                  f"{r['bad']:4d} {r['stale']:5d}", flush=True)
+                  f"{r['bad']:4d} {r['stale']:5d} {r['hop_median_us']:8.1f} {r['hop_p99_us']:8.1f}",
+                  flush=True)
     print("\nthe decoding warm (one datagram in memory, back to back): median us per frame")
     print(f"{'bodies':>6} {'parse_frame':>12} {'datagram+arrays':>16}")
     for k in args.bodies:
