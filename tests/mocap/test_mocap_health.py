@@ -168,3 +168,231 @@ def test_real_take_genuine_motion_passes_a_limit_above_it():
     for f in src:
         h5.update(f)
     assert h5.status(take.times[-1])["device05"].rejected_speed > 0
+
+
+# ---------------------------------------------------------------- the kernel against a reference
+import math  # noqa: E402
+
+from swarm.mocap import health as health_mod  # noqa: E402
+
+
+class RefHealth:
+    """Independent plain-Python, per-body restatement of the rules in swarm/mocap/health.py's
+    docstring (no numpy in the decisions): what the compiled kernel must reproduce exactly."""
+
+    def __init__(self, n: int, max_speed: float, quat_tol: float, rate_window: float,
+                 relock_frames: int | None, capacity: int) -> None:
+        self.max_speed, self.quat_tol, self.rate_window = max_speed, quat_tol, rate_window
+        self.relock, self.capacity = relock_frames, capacity
+        self.last = [None] * n  # (position tuple, t) of the last accepted pose
+        self.cand = [None] * n  # (position tuple, t) of the last relock candidate
+        self.cand_n = [0] * n
+        self.times = [[] for _ in range(n)]  # every accepted t, in order
+        self.counts = {k: [0] * n for k in ("accepted", "lost", "rejected_speed", "rejected_nan", "rejected_quat")}
+        self.relocked = 0  # too-fast poses accepted as the relock_frames-th agreeing candidate
+
+    @staticmethod
+    def speed(t: float, p: tuple, ref) -> float:
+        if ref is None:
+            return 0.0  # no reference yet: anything goes
+        ref_p, ref_t = ref
+        d = [p[k] - ref_p[k] for k in range(3)]
+        dist = math.sqrt((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2])
+        if t - ref_t > 0:
+            return dist / (t - ref_t)
+        return math.inf if dist > 0 else 0.0  # same or earlier time: any move is infinitely fast
+
+    def body(self, i: int, t: float, p: tuple, q: tuple, valid: bool) -> bool:
+        c = self.counts
+        if not valid:
+            c["lost"][i] += 1
+            return False
+        if not all(math.isfinite(x) for x in p + q):
+            c["rejected_nan"][i] += 1
+            return False
+        norm = math.sqrt(((q[0] * q[0] + q[1] * q[1]) + q[2] * q[2]) + q[3] * q[3])
+        if abs(norm - 1.0) > self.quat_tol:
+            c["rejected_quat"][i] += 1
+            return False
+        if self.speed(t, p, self.last[i]) > self.max_speed:
+            if self.relock is None:
+                c["rejected_speed"][i] += 1
+                return False
+            agrees = self.cand_n[i] > 0 and self.speed(t, p, self.cand[i]) <= self.max_speed
+            self.cand_n[i] = self.cand_n[i] + 1 if agrees else 1
+            self.cand[i] = (p, t)
+            if self.cand_n[i] < self.relock:
+                c["rejected_speed"][i] += 1
+                return False
+            self.relocked += 1
+        self.last[i] = (p, t)
+        self.cand_n[i] = 0
+        self.times[i].append(t)
+        c["accepted"][i] += 1
+        return True
+
+    def frame(self, t: float, p: np.ndarray, q: np.ndarray, v: np.ndarray) -> list[bool]:
+        return [self.body(i, float(t), tuple(map(float, p[i])), tuple(map(float, q[i])), bool(v[i]))
+                for i in range(len(v))]
+
+    def ages(self, now: float) -> list[float]:
+        return [math.inf if last is None else now - last[1] for last in self.last]
+
+    def rates(self, now: float) -> list[float]:
+        # the monitor keeps the last `capacity` accepted times only
+        return [sum(1 for s in ts[-self.capacity:] if now - self.rate_window < s <= now) / self.rate_window
+                for ts in self.times]
+
+
+def random_stream(n: int, frames: int, seed: int, max_speed: float):
+    """(t, positions, quaternions, valid) frames for n bodies: smooth motion (some bodies at rest,
+    some flying faster than max_speed now and then), occlusion runs, NaN/inf in rows marked valid,
+    quaternion norms off by about the tolerance, one-frame ghosts, lasting jumps (to re-lock on),
+    repeated, backwards and gapped timestamps; lost rows hold garbage or NaN."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-3, 3, (n, 3))
+    vel = rng.normal(0, 1, (n, 3))
+    still = rng.random(n) < 0.2
+    quat = rng.normal(size=(n, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    occluded = np.zeros(n, dtype=int)
+    t = 0.0
+    for _ in range(frames):
+        r = rng.random()
+        if r < 0.03:
+            pass  # repeated timestamp
+        elif r < 0.05:
+            t -= rng.integers(1, 5) * DT  # backwards
+        elif r < 0.06:
+            t += rng.uniform(0.05, 0.5)  # gap
+        else:
+            t += DT
+        kick = rng.random(n) < 0.003  # now and then a burst to ~5-8 m/s, decaying within a second
+        vel += rng.normal(0, 0.5, (n, 3)) * DT + np.where(kick[:, None], rng.normal(0, 4, (n, 3)), 0.0)
+        vel *= 0.995
+        pos += np.where(still[:, None], 0.0, vel * DT)
+        pos[rng.random(n) < 0.003] += rng.normal(0, 1.0, 3)  # lasting jump (marker re-identified)
+        p, q = pos.copy(), quat.copy()
+        ghost = rng.random(n) < 0.02
+        p[ghost] += rng.normal(0, 0.5, (int(ghost.sum()), 3))
+        k = rng.random(n)
+        q[k < 0.02] *= rng.choice([1 + 1.5e-3, 1 - 1.5e-3, 1 + 5e-4, 1 - 5e-4, 1.1, 0.0])
+        bad = rng.random(n) < 0.02
+        for i in np.flatnonzero(bad):
+            (p if rng.random() < 0.5 else q)[i, rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
+        occluded = np.where(occluded > 0, occluded - 1, np.where(rng.random(n) < 0.01, rng.integers(1, 40, n), 0))
+        v = (occluded == 0) & (rng.random(n) > 0.03)
+        garbage = ~v & (rng.random(n) < 0.5)
+        p[~v & ~garbage], q[~v & ~garbage] = np.nan, np.nan
+        p[garbage] += rng.normal(0, 10, (int(garbage.sum()), 3))
+        yield t, p, q, v
+
+
+def presented(rng: np.random.Generator, p: np.ndarray, q: np.ndarray, v: np.ndarray):
+    """The same values as check() may receive them: as made, read-only, or strided views of a stack."""
+    how = rng.integers(3)
+    if how == 1:
+        p, q, v = p.copy(), q.copy(), v.copy()
+        for a in (p, q, v):
+            a.setflags(write=False)
+    elif how == 2:
+        stack = np.concatenate([p, q, v[:, None]], axis=1)
+        p, q, v = stack[:, :3], stack[:, 3:7], stack[:, 7] != 0
+    return p, q, v
+
+
+@pytest.mark.parametrize("relock_frames, capacity, seed", [(None, 1024, 1), (3, 64, 2), (30, 200, 3), (1, 16, 4)])
+def test_kernel_matches_a_plain_python_reference_frame_by_frame(relock_frames, capacity, seed):
+    n, frames, max_speed = 30, 4000, 5.0
+    h = MocapHealth([f"b{i}" for i in range(n)], max_speed=max_speed, quat_tol=1e-3, rate_window=0.5,
+                    relock_frames=relock_frames, rate_capacity=capacity)
+    ref = RefHealth(n, max_speed, 1e-3, 0.5, relock_frames, capacity)
+    rng = np.random.default_rng(100 + seed)
+    for k, (t, p, q, v) in enumerate(random_stream(n, frames, seed, max_speed)):
+        want = ref.frame(t, p, q, v)
+        got = h.check(t, *presented(rng, p, q, v))
+        assert got is h.last_mask
+        assert got.tolist() == want, f"frame {k}"
+        for name, counts in ref.counts.items():
+            assert getattr(h, name).tolist() == counts, f"{name} at frame {k}"
+        now = t + rng.choice([0.0, 1e-9, 0.3, -0.1])
+        assert h.ages(now).tolist() == ref.ages(now), f"ages at frame {k}"
+        if k % 7 == 0:
+            assert h.rates(now).tolist() == ref.rates(now), f"rates at frame {k}"
+    s = h.status(t)
+    assert [s[f"b{i}"].accepted for i in range(n)] == ref.counts["accepted"]
+    # the stream did exercise every rule (relock_frames=1 accepts every too-fast pose at once)
+    seen = {name: sum(counts) for name, counts in ref.counts.items()} | {"relocked": ref.relocked}
+    assert min(seen["lost"], seen["rejected_nan"], seen["rejected_quat"]) > 100, seen
+    assert (seen["rejected_speed"] > 100) == (relock_frames != 1), seen
+    assert (seen["relocked"] > 20) == (relock_frames is not None), seen
+
+
+def test_kernel_compiled_once_in_the_constructor():
+    MocapHealth(["a"])
+    compiled = len(health_mod._check_frame.signatures)
+    assert compiled >= 1
+    h = MocapHealth([f"b{i}" for i in range(5)], relock_frames=None)
+    p = np.zeros((7, 7)).take(np.arange(5), axis=0)[:, :3].copy()  # as PoseFrame.arrays makes them
+    h.check(np.float64(0.5), p, np.tile(ID, (5, 1)), np.ones(5, dtype=bool))
+    h.check(1, p.tolist(), np.tile(ID, (5, 1)).astype(np.float32), np.ones(5, dtype=int))  # converted
+    ro = p.copy()
+    ro.setflags(write=False)
+    h.check(2.0, ro, np.tile(ID, (5, 1))[:, :], np.ones(5, dtype=bool)[::1])
+    assert len(health_mod._check_frame.signatures) == compiled  # nothing compiled on a frame
+
+
+def test_check_returns_the_monitors_own_mask_and_rejects_wrong_shapes():
+    h = MocapHealth(["a", "b"])
+    p, q = np.zeros((2, 3)), np.tile(ID, (2, 1))
+    first = h.check(0.0, p, q, np.array([True, False]))
+    assert first.tolist() == [True, False]
+    kept = first.copy()
+    second = h.check(DT, p, q, np.array([False, True]))
+    assert second is first and second.tolist() == [False, True] and kept.tolist() == [True, False]
+    with pytest.raises(ValueError):
+        h.check(2 * DT, np.zeros((3, 3)), q, np.ones(2, dtype=bool))
+    with pytest.raises(ValueError):
+        h.check(2 * DT, p, q, np.ones(3, dtype=bool))
+    with pytest.raises(ValueError):
+        MocapHealth(["a"], rate_capacity=0)
+
+
+def test_parameters_set_after_construction_take_effect():
+    h = MocapHealth(["a"], max_speed=5.0, relock_frames=None)
+    p, q, v = np.zeros((1, 3)), ID[None, :].copy(), np.ones(1, dtype=bool)
+    h.check(0.0, p, q, v)
+    assert not h.check(DT, p + 1.0, q, v)[0]  # 120 m/s
+    h.max_speed = 200.0
+    assert h.check(2 * DT, p + 1.0, q, v)[0]
+    h.quat_tol = 1e-6
+    assert not h.check(3 * DT, p + 1.0, q * 1.0001, v)[0]
+    h.max_speed, h.relock_frames = 5.0, 2
+    assert (h.max_speed, h.relock_frames) == (5.0, 2)
+    assert [bool(h.check((4 + k) * DT, p, q, v)[0]) for k in range(2)] == [False, True]  # re-locked
+    h.relock_frames = None
+    assert h.relock_frames is None
+    with pytest.raises(ValueError):
+        h.max_speed = 0.0
+    with pytest.raises(ValueError):
+        h.relock_frames = 0
+
+
+def test_speed_and_quaternion_norm_to_the_bit_of_numpys():
+    """With the limit set to exactly the step's speed (or the norm's error) as numpy computes it,
+    the pose passes; one ulp lower, it is rejected: the kernel's sums are numpy's, bit for bit."""
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        p1, p2 = rng.normal(0, 2, (1, 3)), rng.normal(0, 2, (1, 3))
+        dt = rng.uniform(1e-3, 0.1)
+        speed = float(np.linalg.norm(p2 - p1, axis=1)[0] / dt)  # as the numpy version did
+        for limit, accepted in ((speed, True), (np.nextafter(speed, 0.0), False)):
+            h = MocapHealth(["a"], max_speed=limit, relock_frames=None)
+            h.check(0.0, p1, ID[None, :].copy(), np.ones(1, dtype=bool))
+            assert h.check(dt, p2, ID[None, :].copy(), np.ones(1, dtype=bool))[0] == accepted
+        q = rng.normal(0, 1, (1, 4))
+        q *= rng.uniform(0.99, 1.01) / np.linalg.norm(q)
+        err = float(np.abs(np.linalg.norm(q, axis=1) - 1.0)[0])
+        for tol, accepted in ((err, True), (np.nextafter(err, 0.0), False)):
+            h = MocapHealth(["a"], quat_tol=tol)
+            assert h.check(0.0, p1, q, np.ones(1, dtype=bool))[0] == accepted
