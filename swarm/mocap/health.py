@@ -18,6 +18,15 @@ The first valid pose of a body is accepted (nothing to compare with). A step wit
 A body the source reports lost counts in `lost` and in nothing else.
 
 Times are the frames' `t` (seconds); `status(now)` needs `now` on the same clock.
+
+Cost of check(), us per call, median (benchmarks/bench_mocap_health.py; warm: back to back, cold:
+an 8 ms sleep before each call, as a 120 Hz frame finds an idle CPU; a shared 2-core VM, cold
+medians moved by about 2x between runs; docs/mocap.md, "Mocap health")::
+
+                         20 bodies        100 bodies
+                        warm    cold      warm    cold
+    numpy (before)      36.5   122        45.6   130
+    this kernel          1.0    11.3       1.5    13.3
 """
 
 from __future__ import annotations
