@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 from swarm.demo import free_udp_block  # noqa: E402
 
 
-def grid_deployment(n: int, out: Path, duration: float) -> Path:
+def grid_deployment(n: int, out: Path, duration: float, mocap: str = "optitrack", realtime: int = 0) -> Path:
     side = math.ceil(math.sqrt(n))
     spacing = 0.6
     jit = np.random.default_rng(1).uniform(-0.05, 0.05, (n, 2))  # generic positions: a collinear grid is not rigid
@@ -52,9 +52,10 @@ def grid_deployment(n: int, out: Path, duration: float) -> Path:
         "control": {"kp": 0.1, "ke": 0.05, "alpha": 0.5},
         "vehicles": {a: {"sysid": a, "mavlink": f"udpout:127.0.0.1:{base + a - 1}", "rigid_body": f"cf{a}"}
                      for a in shape},
-        "mocap": {"type": "optitrack", "hostname": "127.0.0.1", "up_axis": "z", "port_command": base + n},
+        "mocap": {"type": mocap, "hostname": "127.0.0.1", "up_axis": "z", "port_command": base + n},
         "flight": {"clock": "sim", "takeoff_height": 1.0, "hover_time": 1.0, "start_positions": start,
-                   "duration": duration, "start_timeout": 60.0, "connect_timeout": 30.0},
+                   "duration": duration, "start_timeout": 60.0, "connect_timeout": 30.0,
+                   "realtime_priority": realtime},
         "limits": {"geofence": {"min": [-2, -2, 0], "max": [side * spacing + 2, side * spacing + 2, 2.5]},
                    "min_separation": 0.2, "link_timeout": 5.0, "mocap_timeout": 0.5, "mocap_land_timeout": 3.0},
         "sitl": {"start": {a: [p[0], p[1]] for a, p in shape.items()},
@@ -65,12 +66,12 @@ def grid_deployment(n: int, out: Path, duration: float) -> Path:
     return path
 
 
-def run_one(n: int, duration: float, speed: float) -> dict:
+def run_one(n: int, duration: float, speed: float, mocap: str = "optitrack", realtime: int = 0) -> dict:
     from swarm.config import load_scenario
     from swarm.daemon import FlightDaemon
 
     tmp = Path(tempfile.mkdtemp(prefix=f"bench_lat_{n}_"))
-    cfg = grid_deployment(n, tmp, duration)
+    cfg = grid_deployment(n, tmp, duration, mocap, realtime)
     sitl = subprocess.Popen([sys.executable, "-m", "swarm", "sitl", str(cfg), "--speed", str(speed), "--quiet"],
                             stdout=subprocess.PIPE, text=True, cwd=ROOT)
     try:
@@ -100,12 +101,16 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[4, 20, 100])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--speed", type=float, default=1.0)
+    ap.add_argument("--mocap", nargs="+", default=["optitrack", "natnet"], choices=["optitrack", "natnet"],
+                    help="optitrack: libmotioncapture in a child process; natnet: the in-process decoder")
+    ap.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                    help="flight.realtime_priority for the daemon (SCHED_FIFO; needs root or CAP_SYS_NICE)")
     a = ap.parse_args()
-    print(f"{'vehicles':>8} {'frames':>7} {'p50 ms':>8} {'p99 ms':>8} {'UDP p50':>8} {'UDP p99':>8} {'CPU ms/frame':>13}  status")
-    for n in a.sizes:
-        r = run_one(n, a.duration, a.speed)
+    print(f"{'mocap':>9} {'vehicles':>8} {'frames':>7} {'p50 ms':>8} {'p99 ms':>8} {'UDP p50':>8} {'UDP p99':>8} {'CPU ms/frame':>13}  status")
+    for mocap, n in [(m, n) for m in a.mocap for n in a.sizes]:
+        r = run_one(n, a.duration, a.speed, mocap, a.realtime)
         fmt = lambda x: f"{x:8.3f}" if x is not None else "       -"  # noqa: E731
-        print(f"{r['n']:>8} {r['frames']:>7} {fmt(r['p50'])} {fmt(r['p99'])} {fmt(r['udp_p50'])} {fmt(r['udp_p99'])} "
+        print(f"{mocap:>9} {r['n']:>8} {r['frames']:>7} {fmt(r['p50'])} {fmt(r['p99'])} {fmt(r['udp_p50'])} {fmt(r['udp_p99'])} "
               f"{r['cpu_ms']:13.3f}  {r['status']} (SITL at {r['rate']:.2f}x)", flush=True)
 
 

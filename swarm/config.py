@@ -666,7 +666,9 @@ def _parse_wind(ctx: Ctx, w: str, obj: Any, ids: list[str], index: dict[str, int
 
 # --- the mocap section (issue: motion capture) ----------------------------------------------
 
-LIVE_MOCAP_TYPES = ("optitrack", "vicon", "qualisys", "vrpn", "mock")
+# optitrack/vicon/qualisys/vrpn/mock: libmotioncapture in a child process (swarm.mocap.live); natnet: the
+# ground station's own in-process NatNet decoder (swarm.mocap.natnet_client), the low-latency OptiTrack path
+LIVE_MOCAP_TYPES = ("optitrack", "natnet", "vicon", "qualisys", "vrpn", "mock")
 FILE_MOCAP_TYPES = ("motive_csv", "recording")
 MOCAP_COMMON_KEYS = {"type", "bodies", "up_axis", "units", "euler_order", "max_speed"}
 

@@ -12,6 +12,7 @@ mocap frame -> FormationController (bearings -> law) -> setpoints -> links.
 from __future__ import annotations
 
 import math
+import os
 import select
 import signal
 import sys
@@ -33,6 +34,8 @@ from swarm.formation import f_of_positions
 from swarm.kinematic import settling_time
 from swarm.link import MASK_VELOCITY_YAW, MODE_NAMES, VehicleLink, mavlink
 from swarm.mavpack import SetpointSender
+from swarm.setpoints import formation_setpoints
+from swarm.setpoints import warm_up as setpoints_warm_up
 from swarm.mocap.health import MocapHealth
 from swarm.recorder import RunRecorder
 
@@ -133,7 +136,7 @@ class FlightDaemon:
         self.vel = np.zeros((n, 3))
         self._vref_t = np.full(n, -math.inf)
         self._vref_p = np.zeros((n, 3))
-        self._body_names = [self.mocap_cfg.bodies[a] for a in self.f.ids]
+        self._body_names = tuple(self.mocap_cfg.bodies[a] for a in self.f.ids)
         self._sees = self.f.observers_matrix()  # [i, j]: follower i senses agent j
         self.health = MocapHealth([str(a) for a in self.f.ids], max_speed=self.mocap_cfg.max_speed)
         self.frames = 0
@@ -181,10 +184,30 @@ class FlightDaemon:
             signal.signal(signal.SIGINT, old)
             signal.signal(signal.SIGTERM, old_term)
             self._finish(self.status)
+            if self.fc.realtime_priority > 0:  # back to normal (a caller may go on in this process)
+                try:
+                    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+                except (AttributeError, OSError):
+                    pass
         return self.summary
+
+    def _realtime(self) -> None:
+        """flight.realtime_priority: the loop under SCHED_FIFO, so the SITL, a desktop or the mocap client
+        cannot hold a frame back (the tail of the latency on a shared machine). Not permitted: a warning."""
+        prio = self.fc.realtime_priority
+        if prio <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except (AttributeError, PermissionError, OSError) as e:
+            self._event("warning", f"flight.realtime_priority {prio}: not permitted ({e}); flying at normal "
+                                   "priority (needs CAP_SYS_NICE or root)")
+            return
+        self._event("realtime", f"SCHED_FIFO priority {prio}")
 
     def _run_phases(self) -> None:
         try:
+            self._realtime()
             self._connect()
             self._preflight()
             if self.dry_run:
@@ -388,6 +411,9 @@ class FlightDaemon:
         self.rec.tlog.flush()
 
     def _periodic(self) -> None:
+        maintain = getattr(self._src, "maintain", None)  # NatNetSource: keep-alive, re-contact a silent server
+        if maintain is not None and self._due("mocap_maintain", 1.0):
+            maintain()
         # the GCS heartbeat: 1 Hz of the run clock (5 Hz of wall time until the SITL's clock is known)
         if self._due("heartbeat", min(1.0, self.clock.wall_interval(1.0)) if self.clock.settled else 0.2):
             for v in self.vehicles:
@@ -421,13 +447,12 @@ class FlightDaemon:
         except GeometryFault:
             pass
         SetpointSender([])  # compiles (or loads from numba's cache) the packer's kernels
+        setpoints_warm_up()
 
     def _connect(self) -> None:
         self.phase = "connect"
         self._warm_up()
         if self._src is None:
-            from swarm.mocap.live import open_live_source
-
             m = self.mocap_cfg
             cfg = dict(m.options)
             cfg.update(type=m.type, bodies=dict(m.bodies))
@@ -435,7 +460,14 @@ class FlightDaemon:
                 cfg["up_axis"] = m.up_axis
             cfg.setdefault("connect_timeout", 10.0)
             cfg.setdefault("reconnect", True)
-            self._src = open_live_source(cfg)
+            if m.type == "natnet":  # in this process: a frame's arrival is its datagram's
+                from swarm.mocap.natnet_client import open_natnet_source
+
+                self._src = open_natnet_source(cfg)
+            else:  # libmotioncapture in a child process
+                from swarm.mocap.live import open_live_source
+
+                self._src = open_live_source(cfg)
         expected = {}
         for k, a in enumerate(self.f.ids):
             vc = self.vehicles_cfg[a]
@@ -797,6 +829,10 @@ class FlightDaemon:
         self._F = np.asarray(self.f.followers, dtype=np.int64)
         self._L = np.asarray(self.f.leaders, dtype=np.int64)
         self._all_k = np.arange(self.f.n)
+        # the kernel's constants, typed once (an int would make numba compile a new version mid-flight)
+        self._sp_consts = (self.f.dimension == 2, float(self.fc.altitude or self.fc.takeoff_height),
+                           float(self.fc.altitude_gain), float(self.fc.leader_gain), float(self.INTEG_RADIUS),
+                           float(self.lim.max_horizontal_speed), float(self.lim.max_vertical_speed))
         self._yaw_hold = np.array([v.yaw_hold for v in self.vehicles])
         g = self.controller.gains
         self.rec.write_law({"gains": {"kp": g.kp, "ke": g.ke, "alpha": g.alpha, "v_max": g.v_max},
@@ -836,30 +872,16 @@ class FlightDaemon:
             u = self.controller.step(self.pos, dt, freeze)
         except GeometryFault as e:
             raise Abort(f"geometry fault: {e}", brake=True) from None
-        if not np.all(np.isfinite(u)):
-            raise Abort("non-finite command from the law", brake=True)
-        alt = self.fc.altitude or self.fc.takeoff_height
-        v_plan = self.s.leader_velocity(t)
+        v_plan = np.asarray(self.s.leader_velocity(t), dtype=float)
         step = min(dt, 0.1)
         self._leader_p += v_plan * dt  # the leaders' planned positions (eq. 29's common velocity)
-        # world velocities of every vehicle, stacked: followers from the law (their NED frames),
-        # leaders from PI tracking of their plan on mocap
-        vw = np.empty((f.n, 3))
-        cmd = u.copy()
-        if f.dimension == 2:  # separate vertical loop (the law is planar): NED z is down
-            cmd[:, 2] = -self.fc.altitude_gain * (alt - self.pos[self._F, 2])
-        vw[self._F] = np.einsum("kji,kj->ki", self._Ms[self._F], cmd)  # M^T cmd
-        L = self._L
-        target = self._leader_p[L].copy()
-        if f.dimension == 2:
-            target[:, 2] = alt
-        e = target - self.pos[L]
-        g = self.fc.leader_gain
-        vw[L] = v_plan + g * e + 0.5 * g * g * self._integ[L]
-        # no windup: a braking or saturated leader's plan-tracking integral holds (a hold integrates its own)
-        grow = self._integrable(vw[L], e) & ~braking[L]
-        self._integ[L] = np.clip(self._integ[L] + np.where(grow[:, None], e, 0.0) * step, -0.5, 0.5)
-        vn = np.einsum("kij,kj->ki", self._Ms, self._clip(vw))
+        # every vehicle's NED setpoint in one kernel (swarm.setpoints): followers from the law (their
+        # frames; a separate altitude loop in 2D), leaders PI on their plan (no windup), speed limits
+        vn = np.empty((f.n, 3))
+        planar, alt, alt_gain, gain, radius, vmax_h, vmax_v = self._sp_consts
+        if not formation_setpoints(u, self.pos, self._F, self._L, self._Ms, planar, alt, alt_gain, self._leader_p,
+                                   v_plan, gain, self._integ, braking, float(step), radius, vmax_h, vmax_v, vn):
+            raise Abort("non-finite command from the law", brake=True)
         if not self.dry_run:  # one packed batch (swarm.mavpack: byte-identical to pymavlink, ~2 us a vehicle)
             go = self._all_k[~braking]
             boot = np.fromiter((v.link.state.time_boot_ms or 0 for v in self.vehicles), np.int64, f.n)

@@ -34,6 +34,8 @@ class FlightConfig:
     setpoint_rate: float = 10.0  # Hz: minimum setpoint rate when frames are late
     land_timeout: float = 20.0  # s to wait for touchdown and disarm
     connect_timeout: float = 10.0  # s to wait for every vehicle's heartbeat
+    realtime_priority: int = 0  # 1..99: run the daemon's loop SCHED_FIFO at this priority (Linux; needs
+    #                             CAP_SYS_NICE or root, else a warning and normal priority); 0: off
 
 
 @dataclass(frozen=True)
@@ -96,6 +98,11 @@ def parse_flight(obj: Any, ctx: Ctx, top: dict[str, Any]) -> FlightConfig:
         if d["clock"] not in ("wall", "sim"):
             raise ctx.fail("flight.clock", f"wall (hardware) or sim (the SITL's time), got {d['clock']!r}")
         kw["clock"] = d["clock"]
+    if "realtime_priority" in d:
+        r = d["realtime_priority"]
+        if isinstance(r, bool) or not isinstance(r, int) or not 0 <= r <= 99:
+            raise ctx.fail("flight.realtime_priority", f"an integer in 0..99 (0: off), got {r!r}")
+        kw["realtime_priority"] = r
     if "gcs_sysid" in d:
         g = d["gcs_sysid"]
         if isinstance(g, bool) or not isinstance(g, int) or not 1 <= g <= 255:

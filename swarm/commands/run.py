@@ -31,7 +31,7 @@ def run(args) -> int:
     if "vehicles" not in s.sections or "mocap" not in s.sections:
         raise UserError(f"{args.deployment}: a deployment needs vehicles and mocap sections (see docs/config.md)")
     if s.sections["mocap"].type in (None, "motive_csv", "recording"):
-        raise UserError(f"{args.deployment}: mocap.type must be a live source (optitrack, vicon, qualisys, vrpn, mock)")
+        raise UserError(f"{args.deployment}: mocap.type must be a live source (optitrack, natnet, vicon, qualisys, vrpn, mock)")
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration must be > 0, got {args.duration}")
     key = s.sections["signing"].key() if "signing" in s.sections else None

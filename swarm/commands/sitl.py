@@ -22,6 +22,23 @@ def add_arguments(p):
     p.add_argument("--port-base", type=int, help="the k-th vehicle (config order) binds PORT_BASE + k")
     p.add_argument("--truth", help="write the true state to this CSV (overrides sitl.truth)")
     p.add_argument("--quiet", action="store_true", help="do not print vehicle events")
+    p.add_argument("--sched", choices=("batch", "normal"), default="batch",
+                   help="batch (default, Linux): the simulated vehicles never preempt the ground station "
+                        "on a shared host, as remote hardware would not; normal: the OS default")
+
+
+def batch_scheduling() -> bool:
+    """SCHED_BATCH for this process (Linux, no privilege needed): the same CPU share, but a datagram
+    from the ground station no longer makes the SITL preempt it mid-frame (CFS wake-up preemption).
+    Real vehicles process the ground station's packets on their own CPUs; on one host, without this,
+    each setpoint sent woke the SITL onto the sender's core (docs/sitl.md "Scheduling")."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        return True
+    except (AttributeError, OSError):
+        return False
 
 
 def run(args) -> int:
@@ -42,6 +59,7 @@ def run(args) -> int:
     if args.truth:
         spec = replace(spec, truth_path=args.truth)
     sink = None if args.quiet else (lambda line: print(line, flush=True))
+    batch = args.sched == "batch" and batch_scheduling()
     try:
         sw = SitlSwarm(spec, speed=args.speed, event_sink=sink)
     except OSError as exc:
@@ -53,7 +71,7 @@ def run(args) -> int:
         print(f"natnet: {ns.host}:{ns.command_port} (data port {ns.data_port}), {ns.rate_hz:g} Hz, "
               f"NatNet {ns.version}, up axis {ns.up_axis}", flush=True)
     print(f"sitl: running at {args.speed:g}x real time" + (f" for {args.duration:g} s" if args.duration else "")
-          + " (Ctrl-C stops)", flush=True)
+          + (", SCHED_BATCH" if batch else "") + " (Ctrl-C stops)", flush=True)
     stop = threading.Event()
 
     def on_signal(signum, frame):
