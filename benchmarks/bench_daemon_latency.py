@@ -2,12 +2,15 @@
 that frame being sent, p50 and p99, and CPU time per frame, for 4, 20 and 100 vehicles at 120 Hz
 mocap, with the SITL (`swarm sitl`) in another process and recording on.
 
-Two arrival points are reported: the ground station's receipt of the frame from its mocap client
-process (``latency``, what the daemon logs per frame) and the mocap client's own UDP receipt
-(``from UDP``, which adds the client-process hop). Each run flies a 2D grid formation (two leaders,
-each follower seeing its three nearest earlier agents) for a formation phase of --duration s.
+Two mocap paths (--mocap): ``natnet``, the daemon's own NatNet decoder (swarm.mocap.natnet_client):
+the frame's arrival is its UDP datagram's receipt by the daemon; ``optitrack``, libmotioncapture in
+a child process (swarm.mocap.live): ``latency`` is from the daemon's receipt of the frame from that
+process, ``from UDP`` from the client's own receipt of the datagram (adds the process hop). Each run
+flies a 2D grid formation (two leaders, each follower seeing its three nearest earlier agents) for a
+formation phase of --duration s. The SITL runs SCHED_BATCH unless --sitl-sched normal
+(docs/daemon.md "Speed"); --realtime PRIO runs the daemon SCHED_FIFO (flight.realtime_priority).
 
-    python benchmarks/bench_daemon_latency.py [--sizes 4 20 100] [--duration 10]
+    python benchmarks/bench_daemon_latency.py [--sizes 4 20 100] [--mocap natnet optitrack] [--duration 10]
 """
 from __future__ import annotations
 
@@ -66,13 +69,15 @@ def grid_deployment(n: int, out: Path, duration: float, mocap: str = "optitrack"
     return path
 
 
-def run_one(n: int, duration: float, speed: float, mocap: str = "optitrack", realtime: int = 0) -> dict:
+def run_one(n: int, duration: float, speed: float, mocap: str = "optitrack", realtime: int = 0,
+            sitl_sched: str = "batch") -> dict:
     from swarm.config import load_scenario
     from swarm.daemon import FlightDaemon
 
     tmp = Path(tempfile.mkdtemp(prefix=f"bench_lat_{n}_"))
     cfg = grid_deployment(n, tmp, duration, mocap, realtime)
-    sitl = subprocess.Popen([sys.executable, "-m", "swarm", "sitl", str(cfg), "--speed", str(speed), "--quiet"],
+    sitl = subprocess.Popen([sys.executable, "-m", "swarm", "sitl", str(cfg), "--speed", str(speed), "--quiet",
+                             "--sched", sitl_sched],
                             stdout=subprocess.PIPE, text=True, cwd=ROOT)
     try:
         while True:
@@ -103,12 +108,14 @@ def main() -> None:
     ap.add_argument("--speed", type=float, default=1.0)
     ap.add_argument("--mocap", nargs="+", default=["optitrack", "natnet"], choices=["optitrack", "natnet"],
                     help="optitrack: libmotioncapture in a child process; natnet: the in-process decoder")
+    ap.add_argument("--sitl-sched", choices=("batch", "normal"), default="batch",
+                    help="the SITL's scheduling (swarm sitl --sched): batch (default) or normal")
     ap.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                     help="flight.realtime_priority for the daemon (SCHED_FIFO; needs root or CAP_SYS_NICE)")
     a = ap.parse_args()
     print(f"{'mocap':>9} {'vehicles':>8} {'frames':>7} {'p50 ms':>8} {'p99 ms':>8} {'UDP p50':>8} {'UDP p99':>8} {'CPU ms/frame':>13}  status")
     for mocap, n in [(m, n) for m in a.mocap for n in a.sizes]:
-        r = run_one(n, a.duration, a.speed, mocap, a.realtime)
+        r = run_one(n, a.duration, a.speed, mocap, a.realtime, a.sitl_sched)
         fmt = lambda x: f"{x:8.3f}" if x is not None else "       -"  # noqa: E731
         print(f"{mocap:>9} {r['n']:>8} {r['frames']:>7} {fmt(r['p50'])} {fmt(r['p99'])} {fmt(r['udp_p50'])} {fmt(r['udp_p99'])} "
               f"{r['cpu_ms']:13.3f}  {r['status']} (SITL at {r['rate']:.2f}x)", flush=True)
