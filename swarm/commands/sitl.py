@@ -35,7 +35,12 @@ def batch_scheduling() -> bool:
     import os
 
     try:
-        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        tids = [int(t) for t in os.listdir("/proc/self/task")]  # every thread already running, then this one
+    except OSError:
+        tids = []
+    try:
+        for tid in tids + [0]:
+            os.sched_setscheduler(tid, os.SCHED_BATCH, os.sched_param(0))  # threads started later inherit it
         return True
     except (AttributeError, OSError):
         return False
@@ -70,8 +75,6 @@ def run(args) -> int:
         ns = spec.natnet
         print(f"natnet: {ns.host}:{ns.command_port} (data port {ns.data_port}), {ns.rate_hz:g} Hz, "
               f"NatNet {ns.version}, up axis {ns.up_axis}", flush=True)
-    print(f"sitl: running at {args.speed:g}x real time" + (f" for {args.duration:g} s" if args.duration else "")
-          + (", SCHED_BATCH" if batch else "") + " (Ctrl-C stops)", flush=True)
     stop = threading.Event()
 
     def on_signal(signum, frame):
@@ -80,6 +83,8 @@ def run(args) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    print(f"sitl: running at {args.speed:g}x real time" + (f" for {args.duration:g} s" if args.duration else "")
+          + (", SCHED_BATCH" if batch else "") + " (Ctrl-C stops)", flush=True)
     try:
         sw.run(args.duration)
     finally:

@@ -54,6 +54,25 @@ def test_triangle_in_wind_converges_estimates_the_bias_and_beats_ke0(tmp_path):
     assert base > 2.0 * ftiss, (ftiss, base)
 
 
+def test_triangle_on_the_in_process_natnet_source(tmp_path):
+    """The same flight with `mocap.type: natnet` (the daemon's own NatNet decoder, no client process):
+    every frame reaches the law (the SITL streams 120 Hz of simulated time) and the follower's estimate
+    converges to Theorem 3's Q^T (w - v*), which it would not with a wrong axis or body order."""
+    cfg, out, s = fly(tmp_path, "experiment_triangle_2d", {"mocap": {"type": "natnet"}}, tag="natnet")
+    assert s["status"] == "ok" and s["vehicles_armed_at_end"] == []
+    h = math.radians(35.0)
+    rz = np.array([[math.cos(-h), -math.sin(-h), 0], [math.sin(-h), math.cos(-h), 0], [0, 0, 1]])
+    expect = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]]) @ rz @ np.array([0.15, -0.1, 0.0])
+    w_hat = np.array(s["w_hat_final"]["3"])
+    assert np.linalg.norm(w_hat[:2] - expect[:2]) < 0.04, (w_hat, expect)
+    import yaml
+
+    duration = yaml.safe_load(cfg.read_text())["flight"]["duration"]
+    steps = len(read_csv(out / "law_inputs.csv"))
+    assert steps >= 0.95 * 120 * duration, (steps, duration)
+    assert yaml.safe_load((out / "config.yaml").read_text())["mocap"]["type"] == "natnet"
+
+
 def test_replay_of_a_flight_reproduces_its_setpoints_exactly(tmp_path):
     import subprocess
     import sys

@@ -94,3 +94,38 @@ def test_closest_pair_is_the_brute_force_minimum():
             continue
         best = min(pairs)
         assert d == pytest.approx(best[0], rel=1e-12) and {i, j} == {best[1], best[2]}
+
+
+def test_realtime_priority_config_and_effect(tmp_path, monkeypatch):
+    """flight.realtime_priority: 0..99 (a bad value is one config error naming the key); set, the daemon's
+    loop runs SCHED_FIFO at that priority (if the OS permits: root or CAP_SYS_NICE), else a warning event
+    and it flies at normal priority."""
+    import os
+
+    from swarm.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="flight.realtime_priority"):
+        load_scenario(deployment(tmp_path, "experiment_triangle_2d", {"flight": {"realtime_priority": 100}}))
+    cfg = deployment(tmp_path, "experiment_triangle_2d", {"flight": {"realtime_priority": 7}})
+    d = FlightDaemon(load_scenario(cfg), tmp_path / "run", status=False)
+    assert d.fc.realtime_priority == 7
+    before = os.sched_getscheduler(0)
+    try:
+        d._realtime()
+        events = [json.loads(x) for x in (d.out / "events.jsonl").read_text().splitlines()]
+        if os.geteuid() == 0:
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO and os.sched_getparam(0).sched_priority == 7
+            assert events[-1]["kind"] == "realtime"
+        else:
+            assert events[-1]["kind"] == "warning"
+    finally:
+        os.sched_setscheduler(0, before, os.sched_param(0))
+
+    def refuse(*a):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    d2 = FlightDaemon(load_scenario(cfg), tmp_path / "run2", status=False)
+    d2._realtime()
+    last = json.loads((d2.out / "events.jsonl").read_text().splitlines()[-1])
+    assert last["kind"] == "warning" and "not permitted" in last["text"] and "normal priority" in last["text"]

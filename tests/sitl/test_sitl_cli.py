@@ -193,3 +193,25 @@ def test_truth_csv(tmp_path):
     proc = swarm("sitl", cfg, "--duration", 1, "--truth", "/proc/no/such/truth.csv")
     _, err = proc.communicate(timeout=20)
     assert proc.returncode == 1 and "truth CSV" in err and "Traceback" not in err
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="Linux scheduling policies")
+@pytest.mark.parametrize("sched", ["batch", "normal"])
+def test_scheduling_policy_of_every_thread(tmp_path, sched):
+    """swarm sitl runs SCHED_BATCH by default (the simulated vehicles never preempt the ground station on a
+    shared host, as remote hardware would not); --sched normal leaves the OS default. Every thread."""
+    cfg = tmp_path / "one.yaml"
+    cfg.write_text(f'vehicles:\n  a: {{sysid: 1, mavlink: "udpout:127.0.0.1:{free_port()}", rigid_body: a}}\n'
+                   "sitl: {natnet: false}\n")
+    proc = swarm("sitl", cfg, "--sched", sched)
+    try:
+        lines = wait_lines(proc, 2)
+        assert lines[-1].startswith("sitl: running") and (", SCHED_BATCH" in lines[-1]) == (sched == "batch")
+        tids = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")]
+        want = os.SCHED_BATCH if sched == "batch" else os.SCHED_OTHER
+        assert len(tids) > 1 and {os.sched_getscheduler(t) for t in tids} == {want}
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0
