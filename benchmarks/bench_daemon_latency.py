@@ -15,13 +15,11 @@ formation phase of --duration s. The SITL runs SCHED_BATCH unless --sitl-sched n
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import signal
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np

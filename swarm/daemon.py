@@ -38,6 +38,7 @@ from swarm.setpoints import formation_setpoints
 from swarm.setpoints import warm_up as setpoints_warm_up
 from swarm.mocap.health import MocapHealth
 from swarm.recorder import RunRecorder
+from swarm.safety import brake_mask, closest_pair, fence_breaches, heading_disagreement_deg
 
 
 #: telemetry rates the daemon asks each vehicle for (Hz; 0 = off). It reads attitude (heading check),
@@ -47,17 +48,6 @@ TELEMETRY_HZ = ((mavlink.MAVLINK_MSG_ID_ATTITUDE, 10.0), (mavlink.MAVLINK_MSG_ID
                 (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0), (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
                 (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 0.0), (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.0),
                 (mavlink.MAVLINK_MSG_ID_VFR_HUD, 0.0))
-
-
-def closest_pair(p: np.ndarray) -> tuple[int, int, float]:
-    """The two closest of the positions ``p`` (n, 3) that are known (NaN rows ignored): (i, j, distance);
-    distance inf when fewer than two are known."""
-    d2 = np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=2)
-    np.fill_diagonal(d2, np.inf)
-    d2[~np.isfinite(d2)] = np.inf
-    k = int(np.argmin(d2))
-    i, j = divmod(k, len(p))
-    return i, j, float(np.sqrt(d2.flat[k]))
 
 
 class Abort(Exception):
@@ -942,10 +932,7 @@ class FlightDaemon:
         """Each vehicle's reported heading against its rigid body's, through its fixed offset h (stacked)."""
         lost = now - self.seen > self.lim.mocap_timeout
         yaw_ned = np.array([np.nan if (a := v.link.state.attitude) is None else a[2] for v in self.vehicles])
-        q = self.quat
-        yaw_world = np.arctan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
-        h = np.array([v.h for v in self.vehicles], dtype=float)
-        dh = np.degrees(np.abs(ned.wrap(ned.wrap(yaw_ned + yaw_world - math.pi / 2) - h)))
+        dh = heading_disagreement_deg(yaw_ned, self.quat, np.array([v.h for v in self.vehicles], dtype=float))
         dh[lost | ~np.isfinite(dh)] = 0.0
         worst = int(np.argmax(dh))
         if dh[worst] > self.lim.heading_limit:
@@ -965,10 +952,8 @@ class FlightDaemon:
             raise Abort(f"mocap lost rigid body(ies) of {', '.join(names)} for {self.lim.mocap_land_timeout:g} s")
         # brake only where the daemon flies the vehicles by velocity: in takeoff / hover / fix_frames they
         # hold (or climb) on their own, and a hold target would cut a takeoff short
-        steering = self.phase in ("goto_start", "formation", "dry_run")
-        brake = lost & steering
-        if self.phase in ("formation", "dry_run") and lost.any():  # the followers that see a lost body brake too
-            brake |= (self._sees & lost[None, :]).any(axis=1)
+        brake = brake_mask(lost, self._sees, steering=self.phase in ("goto_start", "formation", "dry_run"),
+                           observers=self.phase in ("formation", "dry_run"))
         if brake.any() or any(v.braking for v in self.vehicles):
             for v in self.vehicles:
                 if brake[v.k]:
@@ -978,8 +963,7 @@ class FlightDaemon:
         if self.dry_run or self.phase not in ("goto_start", "formation", "hover", "fix_frames"):
             return
         P = self.pos
-        lo, hi = self.lim.geofence_min, self.lim.geofence_max
-        out = np.flatnonzero(np.any((P < lo) | (P > hi), axis=1) & ~lost)
+        out = fence_breaches(P, self.lim.geofence_min, self.lim.geofence_max, known=~lost)
         if out.size:
             raise Abort(f"geofence breach by vehicle(s) {', '.join(self.f.ids[k] for k in out)}", brake=True)
         i, j, d = closest_pair(P)

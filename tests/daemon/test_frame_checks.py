@@ -80,7 +80,7 @@ def test_drift_the_other_way_and_across_pi(tmp_path):
 
 
 def test_closest_pair_is_the_brute_force_minimum():
-    from swarm.daemon import closest_pair
+    from swarm.safety import closest_pair
 
     rng = np.random.default_rng(5)
     for n in (2, 3, 17, 100):
@@ -129,3 +129,18 @@ def test_realtime_priority_config_and_effect(tmp_path, monkeypatch):
     d2._realtime()
     last = json.loads((d2.out / "events.jsonl").read_text().splitlines()[-1])
     assert last["kind"] == "warning" and "not permitted" in last["text"] and "normal priority" in last["text"]
+
+
+def test_brake_mask_is_the_lost_bodies_and_their_observers():
+    from swarm.safety import brake_mask
+
+    rng = np.random.default_rng(9)
+    for _ in range(50):
+        n = int(rng.integers(2, 30))
+        sees = rng.random((n, n)) < 0.2
+        lost = rng.random(n) < 0.2
+        for steering in (False, True):
+            for observers in (False, True):
+                want = [(lost[i] and steering) or (observers and any(sees[i, j] and lost[j] for j in range(n)))
+                        for i in range(n)]
+                assert brake_mask(lost, sees, steering, observers).tolist() == want

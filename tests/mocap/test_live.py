@@ -174,6 +174,7 @@ def test_garbage_on_the_data_port_never_takes_the_ground_station_down():
             for n in rng.integers(1, 1500, size=100)]
     junk += [struct.pack("<HH", 7, 100) + bytes(rng.integers(0, 256, size=100, dtype=np.uint8))
              for _ in range(100)]
+    client_broke = False  # set by the reconnect=False pass, read by the reconnect=True one
     for reconnect in (False, True):
         with server() as srv, live(srv, up_axis="z", frame_timeout=0.5,
                                    reconnect=reconnect) as src:

@@ -1,0 +1,46 @@
+"""The daemon's safety geometry as pure functions over stacked arrays (no I/O, no state): which bodies
+count as lost, who brakes, the geofence, the closest pair, the heading disagreement. The daemon
+(`swarm/daemon.py`, `_check_mocap` / `_check_headings`) turns their answers into brakes, warnings and
+Abort (land all); docs/daemon.md "Failsafes" lists what each one triggers.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from swarm import ned
+
+
+def brake_mask(lost: np.ndarray, sees: np.ndarray, steering: bool, observers: bool) -> np.ndarray:
+    """(n,) bool: who brakes. A lost body's vehicle, while the daemon steers by velocity (``steering``),
+    and, in the formation phase (``observers``), every follower that senses a lost body (``sees[i, j]``:
+    follower i senses j), since its bearing to it is gone."""
+    brake = lost & steering
+    if observers and lost.any():
+        brake |= (sees & lost[None, :]).any(axis=1)
+    return brake
+
+
+def fence_breaches(p: np.ndarray, lo: np.ndarray, hi: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Indices of the known positions ``p`` (n, 3) outside the box [lo, hi] (world, m)."""
+    return np.flatnonzero(np.any((p < lo) | (p > hi), axis=1) & known)
+
+
+def closest_pair(p: np.ndarray) -> tuple[int, int, float]:
+    """The two closest of the positions ``p`` (n, 3) that are known (NaN rows ignored): (i, j, distance);
+    distance inf when fewer than two are known."""
+    d2 = np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=2)
+    np.fill_diagonal(d2, np.inf)
+    d2[~np.isfinite(d2)] = np.inf
+    k = int(np.argmin(d2))
+    i, j = divmod(k, len(p))
+    return i, j, float(np.sqrt(d2.flat[k]))
+
+
+def heading_disagreement_deg(yaw_ned: np.ndarray, quat_world: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """(n,) degrees between each vehicle's own NED yaw and its rigid body's world yaw, through its fixed
+    heading offset h (ned.py: yaw_ned = h + pi/2 - yaw_world); NaN where a yaw is unknown."""
+    q = quat_world
+    yaw_world = np.arctan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
+    return np.degrees(np.abs(ned.wrap(ned.wrap(yaw_ned + yaw_world - math.pi / 2) - h)))
