@@ -778,7 +778,7 @@ class MavlinkVehicle:
 
     def _fly(self, t: float, dt: float) -> None:
         b, i = self.bank, self.i
-        landed = bool(b.landed[i])
+        landed = b.is_landed(i)
         home = self.home if self.home is not None else self.origin
         if self.nav == "takeoff":
             target = home[2] + self.takeoff_alt

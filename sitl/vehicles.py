@@ -326,6 +326,10 @@ class VehicleBank:
         """True where the vehicle rests on the floor."""
         return (self.pos[:, 2] <= 0.0) & (np.abs(self.vel[:, 2]) == 0.0)
 
+    def is_landed(self, i: int) -> bool:
+        """``landed[i]`` for one vehicle, without building the fleet's array (each face asks every tick)."""
+        return bool(self.pos[i, 2] <= 0.0 and self.vel[i, 2] == 0.0)
+
     @property
     def thrust_pwm(self) -> np.ndarray:
         """Collective thrust command of the velocity loop (PWM counts)."""
