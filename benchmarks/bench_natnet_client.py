@@ -150,7 +150,7 @@ def warm(k: int, up_axis: str, version: str, frames: int = 3000) -> dict[str, fl
     what poll() does per datagram after its recv (``parse_frame`` + ``BodyDecoder.pose_frame``:
     id -> row, validity, axes, PoseFrame) followed by ``arrays(names)``."""
     from sitl.natnet import frame_packet
-    from swarm.mocap.natnet_client import BodyDecoder, RigidBodyDescription, parse_frame
+    from swarm.mocap.natnet_wire import BodyDecoder, RigidBodyDescription, parse_frame
 
     ver = tuple(int(c) for c in version.split("."))
     names = tuple(f"cf{i:03d}" for i in range(k))

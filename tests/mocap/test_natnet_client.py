@@ -1,6 +1,7 @@
 """swarm.mocap.natnet_client: the in-process NatNet client against the SITL's NatNet server
 (sitl.natnet, NatNet 4.1 and 3.1, Z-up and Y-up), against the real motioncapture client on the
-same stream, on hand-built packets with every frame section filled, and under garbage.
+same stream, on hand-built packets with every frame section filled (the parsers of its wire
+format, swarm.mocap.natnet_wire), and under garbage.
 
 Every test takes its own free ports on 127.0.0.1. Truth: the server's get_poses callback records
 what it returned for each frame number (the server numbers frames 1, 2, ... in build_frame, right
@@ -22,8 +23,9 @@ from sitl.natnet import (NAT_FRAMEOFDATA, NAT_MODELDEF, NatNetServer, decode_fra
                          model_def_packet, server_info_packet)
 from swarm.errors import ConfigError, UserError
 from swarm.mocap import axes
-from swarm.mocap import natnet_client as nn
-from swarm.mocap.natnet_client import NatNetFormatError, NatNetSource, open_natnet_source
+from swarm.mocap import natnet_wire as nw
+from swarm.mocap.natnet_client import NatNetSource, open_natnet_source
+from swarm.mocap.natnet_wire import NatNetFormatError
 from swarm.rotations import quat_multiply
 
 HOST = "127.0.0.1"
@@ -373,7 +375,7 @@ def test_parser_skips_every_other_section(version):
     pos = rng.normal(size=(3, 3))
     q = random_quats(rng, 3)
     pkt = full_frame(version, 1234, ids, pos, q, [True, False, True], 12.5)
-    fr = nn.parse_frame(pkt, version)
+    fr = nw.parse_frame(pkt, version)
     assert fr.frame_number == 1234 and fr.timestamp == 12.5 and fr.params == 0x02
     assert fr.stamps == (125000000, 125000010, 125000020)
     assert fr.bodies["id"].tolist() == ids
@@ -383,7 +385,7 @@ def test_parser_skips_every_other_section(version):
     # one byte short anywhere in the walk is caught, never read past the datagram
     for cut in range(4, len(pkt), 7):
         with pytest.raises(NatNetFormatError):
-            nn.parse_frame(pkt[:cut], version)
+            nw.parse_frame(pkt[:cut], version)
 
 
 @pytest.mark.parametrize("version", [(4, 1), (3, 1)])
@@ -397,7 +399,7 @@ def test_parser_agrees_with_the_servers_builder_and_decoder(version):
         pkt = frame_packet(42 + n, ids, pos, q, tracked, 3.25 + n, version,
                            mean_errors=rng.random(n), stamps=(1, 2, 3))
         ref = decode_frame(pkt, version)
-        fr = nn.parse_frame(bytearray(pkt) + bytearray(100), version, len(pkt))  # a larger buffer
+        fr = nw.parse_frame(bytearray(pkt) + bytearray(100), version, len(pkt))  # a larger buffer
         assert fr.frame_number == ref["frame_number"] and fr.timestamp == ref["timestamp"]
         assert fr.stamps == ref["stamps"] == (1, 2, 3)
         assert fr.bodies["id"].tolist() == [b["id"] for b in ref["bodies"]]
@@ -410,17 +412,17 @@ def test_parser_agrees_with_the_servers_builder_and_decoder(version):
 def test_parser_rejects_wrong_kind_size_and_version():
     pkt = frame_packet(1, [1], np.zeros((1, 3)), np.array([[0, 0, 0, 1.0]]), [True], 0.0)
     with pytest.raises(NatNetFormatError, match="message id"):
-        nn.parse_frame(b"\x05\x00" + pkt[2:], (4, 1))
+        nw.parse_frame(b"\x05\x00" + pkt[2:], (4, 1))
     with pytest.raises(NatNetFormatError, match="payload bytes"):
-        nn.parse_frame(pkt + b"\0", (4, 1))
+        nw.parse_frame(pkt + b"\0", (4, 1))
     with pytest.raises(NatNetFormatError, match="2.9"):
-        nn.parse_frame(pkt, (2, 9))
+        nw.parse_frame(pkt, (2, 9))
     # a rigid-body byte count that is no whole number of records
     bad = bytearray(pkt)
     off = 4 + 4 + 8 + 8 + 4
     struct.pack_into("<i", bad, off, 37)
     with pytest.raises(NatNetFormatError):
-        nn.parse_frame(bytes(bad), (4, 1))
+        nw.parse_frame(bytes(bad), (4, 1))
 
 
 def test_wider_rigid_body_records_of_a_later_version_are_read_by_their_stride():
@@ -431,14 +433,14 @@ def test_wider_rigid_body_records_of_a_later_version_are_read_by_their_stride():
     e = struct.pack("<ii", 0, 0)
     payload = (struct.pack("<i", 7) + e + e + struct.pack("<ii", 2, len(recs)) + recs + e * 5
                + struct.pack("<IIdQQQII", 0, 0, 1.0, 0, 0, 0, 0, 0) + struct.pack("<hi", 0, 0))
-    fr = nn.parse_frame(struct.pack("<HH", 7, len(payload)) + payload, (4, 2))
+    fr = nw.parse_frame(struct.pack("<HH", 7, len(payload)) + payload, (4, 2))
     np.testing.assert_array_equal(fr.bodies["pos"], pos)
 
 
 @pytest.mark.parametrize("version", [(4, 1), (3, 1)])
 def test_model_def_from_the_server_builder(version):
     bodies = [(11, "cf1"), (3, "drone two"), (27, "ünï")]
-    descs = nn.parse_model_def(model_def_packet(bodies, version), version)
+    descs = nw.parse_model_def(model_def_packet(bodies, version), version)
     assert [(d.id, d.name) for d in descs] == bodies
     assert all(d.parent_id == -1 and d.offset == (0, 0, 0) for d in descs)
 
@@ -473,34 +475,34 @@ def test_model_def_walks_every_dataset_type_of_unsized_versions(version):
     camera = b"cam\0" + struct.pack("<7f", *range(7))
     pkt = _model_def([(0, markerset), (1, _rb_desc(b"cf1", 11, 4, major)), (2, skeleton), (3, plate),
                       (4, device), (5, camera), (1, _rb_desc(b"cf2", 12, 0, major))], sized=False)
-    descs = nn.parse_model_def(pkt, version)
+    descs = nw.parse_model_def(pkt, version)
     assert [(d.id, d.name) for d in descs] == [(11, "cf1"), (12, "cf2")]
     assert descs[0].offset == pytest.approx((0.1, 0.2, 0.3))
     # an unknown dataset type cannot be skipped without a size: the bodies before it are kept
     pkt = _model_def([(1, _rb_desc(b"cf1", 11, 1, major)), (42, b"??"), (1, _rb_desc(b"cf2", 12, 0, major))],
                      sized=False)
-    assert [d.name for d in nn.parse_model_def(pkt, version)] == ["cf1"]
+    assert [d.name for d in nw.parse_model_def(pkt, version)] == ["cf1"]
 
 
 def test_model_def_of_sized_versions_skips_unknown_datasets():
     pkt = _model_def([(6, b"\x01" * 33), (1, _rb_desc(b"cf1", 11, 2, 4, rot=True)), (99, b""),
                       (1, _rb_desc(b"cf2", 12, 0, 4, rot=True))], sized=True)
-    assert [(d.id, d.name) for d in nn.parse_model_def(pkt, (4, 2))] == [(11, "cf1"), (12, "cf2")]
+    assert [(d.id, d.name) for d in nw.parse_model_def(pkt, (4, 2))] == [(11, "cf1"), (12, "cf2")]
     for cut in range(4, len(pkt) - 1, 5):
         with pytest.raises(NatNetFormatError):
-            nn.parse_model_def(pkt[:cut], (4, 2))
+            nw.parse_model_def(pkt[:cut], (4, 2))
 
 
 def test_server_info_fields_present_or_absent():
-    info = nn.parse_server_info(server_info_packet((4, 1), 4321, True, "239.1.2.3"))
+    info = nw.parse_server_info(server_info_packet((4, 1), 4321, True, "239.1.2.3"))
     assert (info.name, info.version, info.data_port, info.multicast, info.multicast_group,
             info.clock_frequency) == ("Motive", (4, 1), 4321, True, "239.1.2.3", 10_000_000)
     short = server_info_packet((3, 0))[:4 + 264]
     short = struct.pack("<HH", 1, 264) + short[4:]
-    info = nn.parse_server_info(short)
+    info = nw.parse_server_info(short)
     assert info.version == (3, 0) and info.data_port is None and info.multicast is None
     with pytest.raises(NatNetFormatError):
-        nn.parse_server_info(struct.pack("<HH", 1, 100) + bytes(100))
+        nw.parse_server_info(struct.pack("<HH", 1, 100) + bytes(100))
 
 
 @pytest.mark.parametrize("up_axis", ["y", "z"])
@@ -509,7 +511,7 @@ def test_record_maps_are_the_axes_module_conversion(up_axis):
     rng = np.random.default_rng(17)
     p = rng.normal(size=(50, 3))
     q = random_quats(rng, 50)
-    out = np.hstack([p, q[:, [1, 2, 3, 0]]]) @ nn.record_maps(up_axis)
+    out = np.hstack([p, q[:, [1, 2, 3, 0]]]) @ nw.record_maps(up_axis)
     np.testing.assert_allclose(out[:, :3], axes.position_to_world(p, up_axis, "m"), atol=1e-15)
     np.testing.assert_allclose(out[:, 3:], axes.quat_to_world(q, up_axis), atol=1e-15)
 
@@ -520,11 +522,11 @@ def test_decoder_follows_the_id_order_of_every_frame():
     row plans are keyed by the id sequence)."""
     rng = np.random.default_rng(18)
     names = ("a", "b", "c")
-    dec = nn.BodyDecoder(names, "z")
-    dec.describe({7: nn.RigidBodyDescription(7, "a", -1, (0, 0, 0)),
-                  2: nn.RigidBodyDescription(2, "b", -1, (0, 0, 0)),
-                  9: nn.RigidBodyDescription(9, "c", -1, (0, 0, 0)),
-                  4: nn.RigidBodyDescription(4, "other", -1, (0, 0, 0))})
+    dec = nw.BodyDecoder(names, "z")
+    dec.describe({7: nw.RigidBodyDescription(7, "a", -1, (0, 0, 0)),
+                  2: nw.RigidBodyDescription(2, "b", -1, (0, 0, 0)),
+                  9: nw.RigidBodyDescription(9, "c", -1, (0, 0, 0)),
+                  4: nw.RigidBodyDescription(4, "other", -1, (0, 0, 0))})
     id_of = {"a": 7, "b": 2, "c": 9}
     for j in range(60):
         streamed = [nm for nm in names if rng.random() < 0.8]
@@ -539,7 +541,7 @@ def test_decoder_follows_the_id_order_of_every_frame():
             q[0] = [np.nan, 0, 0, 1] if rng.random() < 0.5 else [0, 0, 0, 0]
         if len(ids) > 1 and rng.random() < 0.3:
             q[1] *= 1.5
-        fr = nn.parse_frame(frame_packet(j + 1, ids, pos, q, [True] * len(ids), 0.0), (4, 1))
+        fr = nw.parse_frame(frame_packet(j + 1, ids, pos, q, [True] * len(ids), 0.0), (4, 1))
         frame, unk = dec.pose_frame(fr, 0.0, None)
         assert (unk is None and not unknown) or unk.tolist() == unknown
         p_out, q_out, v_out = frame.arrays(names)
@@ -560,10 +562,10 @@ def test_axis_maps_are_the_axes_module_conversion():
     rng = np.random.default_rng(12)
     p = rng.normal(size=(50, 3))
     q = random_quats(rng, 50)
-    pm, qm = nn.axis_maps("y")
+    pm, qm = nw.axis_maps("y")
     np.testing.assert_allclose(p @ pm, axes.position_to_world(p, "y", "m"), atol=1e-15)
     np.testing.assert_allclose(q @ qm, axes.quat_to_world(q, "y"), atol=1e-15)
-    assert nn.axis_maps("z") is None
+    assert nw.axis_maps("z") is None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -600,7 +602,7 @@ def test_fuzz_never_raises_counts_garbage_and_keeps_the_stream(version):
                                 [True] * 4, 1.0, ver)
             if kind == 0:
                 pkt = rng.bytes(int(rng.integers(0, 300)))
-                sure_bad += len(pkt) < 4 or not (pkt[0] | pkt[1] << 8) in nn.SERVER_MESSAGES
+                sure_bad += len(pkt) < 4 or not (pkt[0] | pkt[1] << 8) in nw.SERVER_MESSAGES
             elif kind == 1:
                 body = rng.bytes(int(rng.integers(0, 400)))
                 pkt = struct.pack("<HH", NAT_FRAMEOFDATA, len(body)) + body
