@@ -696,6 +696,10 @@ def parse_mocap(obj: Any, ctx: Ctx, top: dict[str, Any]) -> MocapConfig:
     extra = set(m) - MOCAP_COMMON_KEYS
     if extra and kind not in LIVE_MOCAP_TYPES:
         raise ctx.fail("mocap", f"unknown key(s) {', '.join(sorted(extra))} (allowed: {', '.join(sorted(MOCAP_COMMON_KEYS))})")
+    if extra and kind in LIVE_MOCAP_TYPES:  # the client's own keys, checked here so `swarm check` sees a typo
+        known = _live_client_keys(kind)
+        for key in sorted(extra - known):
+            raise ctx.fail(f"mocap.{key}", f"unknown key for type {kind} (known: {', '.join(sorted(known))})")
     ids = [str(a) for a in (top.get("formation", {}) or {}).get("agents", [])]
     bodies_raw = m.get("bodies")
     if bodies_raw is None and isinstance(top.get("vehicles"), dict):  # default: the vehicles' rigid_body names
@@ -729,6 +733,17 @@ def parse_mocap(obj: Any, ctx: Ctx, top: dict[str, Any]) -> MocapConfig:
         type=kind, bodies=bodies, up_axis=up, units=units, euler_order=order.upper() if order else None,
         max_speed=max_speed, options={k: m[k] for k in extra},
     )
+
+
+def _live_client_keys(kind: str) -> set[str]:
+    """The keys a live source of this type takes besides MOCAP_COMMON_KEYS."""
+    if kind == "natnet":
+        from swarm.mocap.natnet_client import CONFIG_KEYS
+
+        return set(CONFIG_KEYS) - MOCAP_COMMON_KEYS
+    from swarm.mocap.live import CLIENT_KEYS, OWN_KEYS
+
+    return (set(CLIENT_KEYS[kind]) | OWN_KEYS) - MOCAP_COMMON_KEYS
 
 
 register_section("mocap", parse_mocap)

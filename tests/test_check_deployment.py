@@ -66,3 +66,19 @@ def test_shipped_deployments_validate(name):
     r = check(ROOT / "configs" / f"{name}.yaml", env=dict(os.environ, FTISS_MAVLINK_KEY="x"))
     assert r.returncode == 0, r.stderr
     assert "infinitesimally elevation-angle rigid" in r.stdout and "vehicle 1: sysid 1" in r.stdout
+
+
+@pytest.mark.parametrize("mocap, where", [
+    ("{type: natnet, hostnme: 10.0.0.2}", "mocap.hostnme: unknown key for type natnet"),
+    ("{type: optitrack, hostname: 10.0.0.2, multicast: 239.255.42.99}", "mocap.multicast: unknown key for type optitrack"),
+    ("{type: vicon, port_command: 1510}", "mocap.port_command: unknown key for type vicon"),
+])
+def test_a_live_mocap_key_the_source_does_not_take_is_caught_offline(tmp_path, mocap, where):
+    good = BAD.replace("99999", "14560").replace("limits: {max_horizontal_speed: -1}\n", "").replace(
+        "flight: {clock: moon}\n", "")
+    p = tmp_path / "m.yaml"
+    p.write_text(good + f"mocap: {mocap}\n")
+    r = check(p)
+    assert r.returncode == 2 and where in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    p.write_text(good + "mocap: {type: natnet, hostname: 10.0.0.2, port_command: 1510, multicast: 239.255.42.99}\n")
+    assert check(p).returncode == 0
