@@ -34,7 +34,7 @@ from swarm.formation import f_of_positions
 from swarm.kinematic import settling_time
 from swarm.link import MASK_VELOCITY_YAW, MODE_NAMES, VehicleLink, mavlink
 from swarm.mavpack import SetpointSender
-from swarm.setpoints import formation_setpoints
+from swarm.setpoints import clip_world, formation_setpoints, track
 from swarm.setpoints import warm_up as setpoints_warm_up
 from swarm.mocap.health import MocapHealth
 from swarm.recorder import RunRecorder
@@ -685,22 +685,11 @@ class FlightDaemon:
     #: m: the PI trackers integrate only within this distance of their target (integral separation)
     INTEG_RADIUS = 0.25
 
-    def _integrable(self, cmd: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """Anti-windup of the PI trackers (rows of cmd, e): integrate only while the command is within the
-        speed limits (it will not be clipped) and the error is small (the integral is for the steady
-        offset a disturbance leaves, not for the approach)."""
-        cmd, e = np.atleast_2d(cmd), np.atleast_2d(e)
-        return ((np.hypot(cmd[:, 0], cmd[:, 1]) <= self.lim.max_horizontal_speed)
-                & (np.abs(cmd[:, 2]) <= self.lim.max_vertical_speed)
-                & (np.linalg.norm(e, axis=1) < self.INTEG_RADIUS))
-
     def _track(self, k: int, target: np.ndarray, v_ff: np.ndarray, dt: float, gain: float) -> np.ndarray:
-        """PI tracking of a world target on mocap -> world velocity (a biased vehicle would drift on P alone)."""
-        e = target - self.pos[k]
-        cmd = v_ff + gain * e + 0.5 * gain * gain * self._integ[k]
-        if self._integrable(cmd, e)[0]:
-            self._integ[k] = np.clip(self._integ[k] + e * dt, -0.5, 0.5)
-        return cmd
+        """PI tracking of a world target on mocap -> world velocity (a biased vehicle would drift on P alone);
+        the formation kernel's own PI (swarm.setpoints.track), with this vehicle's integral."""
+        return track(target, self.pos[k], v_ff, self._integ[k], gain, dt, self.INTEG_RADIUS,
+                     self.lim.max_horizontal_speed, self.lim.max_vertical_speed)
 
     def _goto_step(self, t: float) -> None:
         dt = min(max(t - getattr(self, "_goto_t", t), 0.0), 0.1)
@@ -714,11 +703,7 @@ class FlightDaemon:
 
     def _clip(self, v_world: np.ndarray) -> np.ndarray:
         """limits.max_horizontal_speed / max_vertical_speed on world velocities (3,) or stacked (k, 3)."""
-        out = np.array(v_world, dtype=float)
-        h = np.hypot(out[..., 0], out[..., 1])
-        out[..., :2] *= np.minimum(1.0, self.lim.max_horizontal_speed / np.maximum(h, 1e-12))[..., None]
-        out[..., 2] = np.clip(out[..., 2], -self.lim.max_vertical_speed, self.lim.max_vertical_speed)
-        return out
+        return clip_world(v_world, self.lim.max_horizontal_speed, self.lim.max_vertical_speed)
 
     def _send_world_velocity(self, v: Vehicle, v_world: np.ndarray) -> None:
         v_ned = v.M @ self._clip(v_world)

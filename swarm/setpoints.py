@@ -14,7 +14,8 @@ setpoint of every vehicle in its own LOCAL_NED frame:
 
 One numba kernel instead of ~25 small numpy calls: on a CPU that wakes for each 120 Hz frame those
 calls cost several microseconds each, and this runs between a frame's arrival and its setpoints.
-:func:`formation_setpoints_reference` is the same computation in numpy (for the tests).
+:func:`track` and :func:`clip_world` are the same PI and limits for one vehicle (the flight to the
+start positions, a brake's hold), so the formation step and those share one implementation.
 """
 from __future__ import annotations
 
@@ -31,6 +32,48 @@ def _clip_world(v, vmax_h, vmax_v):
     v[0] *= s
     v[1] *= s
     v[2] = min(max(v[2], -vmax_v), vmax_v)
+
+
+@njit(cache=True)
+def _pi_track(target, pos, v_ff, integ, gain, step, integ_radius, vmax_h, vmax_v, hold_integral, out):
+    """PI on a world target: out = v_ff + g e + g^2/2 I (unclipped). The integral I (3,) grows by e * step
+    only while the command is within the speed limits (it will not be clipped), the error is small (the
+    integral is for the steady offset a disturbance leaves, not for the approach) and not held."""
+    half_g2 = 0.5 * gain * gain
+    e0, e1, e2 = target[0] - pos[0], target[1] - pos[1], target[2] - pos[2]
+    out[0] = v_ff[0] + gain * e0 + half_g2 * integ[0]
+    out[1] = v_ff[1] + gain * e1 + half_g2 * integ[1]
+    out[2] = v_ff[2] + gain * e2 + half_g2 * integ[2]
+    if (not hold_integral and math.hypot(out[0], out[1]) <= vmax_h and abs(out[2]) <= vmax_v
+            and math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) < integ_radius):
+        integ[0] = min(max(integ[0] + e0 * step, -0.5), 0.5)
+        integ[1] = min(max(integ[1] + e1 * step, -0.5), 0.5)
+        integ[2] = min(max(integ[2] + e2 * step, -0.5), 0.5)
+
+
+@njit(cache=True)
+def _clip_rows(v, vmax_h, vmax_v):
+    for k in range(v.shape[0]):
+        _clip_world(v[k], vmax_h, vmax_v)
+
+
+def clip_world(v_world, vmax_h: float, vmax_v: float) -> np.ndarray:
+    """The speed limits on world velocities (3,) or stacked (k, 3): horizontal norm <= vmax_h (direction
+    kept), |vertical| <= vmax_v. Returns a new array."""
+    out = np.array(v_world, dtype=np.float64)
+    _clip_rows(out.reshape(-1, 3), float(vmax_h), float(vmax_v))
+    return out
+
+
+def track(target, pos, v_ff, integ, gain: float, step: float, integ_radius: float, vmax_h: float,
+          vmax_v: float) -> np.ndarray:
+    """One vehicle's PI tracking of a world target (the start positions, a brake's hold): the world
+    velocity command (unclipped); ``integ`` (3,) is its integral, updated in place (see _pi_track)."""
+    out = np.empty(3)
+    c = np.ascontiguousarray  # one array layout: a new one would compile a new version mid-flight
+    _pi_track(c(target, np.float64), c(pos, np.float64), c(v_ff, np.float64), integ,
+              float(gain), float(step), float(integ_radius), float(vmax_h), float(vmax_v), False, out)
+    return out
 
 
 @njit(cache=True)
@@ -60,50 +103,16 @@ def formation_setpoints(u, pos, followers, leaders, Ms, planar, alt, alt_gain, l
         _clip_world(vw, vmax_h, vmax_v)
         for i in range(3):
             out_ned[k, i] = Ms[k, i, 0] * vw[0] + Ms[k, i, 1] * vw[1] + Ms[k, i, 2] * vw[2]
-    e = np.empty(3)
-    half_g2 = 0.5 * gain * gain
+    target = np.empty(3)
     for r in range(leaders.shape[0]):
         k = leaders[r]
-        for i in range(3):
-            target = alt if (planar and i == 2) else leader_p[k, i]
-            e[i] = target - pos[k, i]
-            vw[i] = v_plan[i] + gain * e[i] + half_g2 * integ[k, i]
-        grow = (math.hypot(vw[0], vw[1]) <= vmax_h and abs(vw[2]) <= vmax_v
-                and math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) < integ_radius and not braking[k])
-        if grow:
-            for i in range(3):
-                integ[k, i] = min(max(integ[k, i] + e[i] * step, -0.5), 0.5)
+        target[0], target[1] = leader_p[k, 0], leader_p[k, 1]
+        target[2] = alt if planar else leader_p[k, 2]
+        _pi_track(target, pos[k], v_plan, integ[k], gain, step, integ_radius, vmax_h, vmax_v, braking[k], vw)
         _clip_world(vw, vmax_h, vmax_v)
         for i in range(3):
             out_ned[k, i] = Ms[k, i, 0] * vw[0] + Ms[k, i, 1] * vw[1] + Ms[k, i, 2] * vw[2]
     return True
-
-
-def formation_setpoints_reference(u, pos, followers, leaders, Ms, planar, alt, alt_gain, leader_p, v_plan, gain,
-                                  integ, braking, step, integ_radius, vmax_h, vmax_v):
-    """The same as :func:`formation_setpoints` in stacked numpy (returns (ned, integ), or None)."""
-    if not np.all(np.isfinite(u)):
-        return None
-    n = pos.shape[0]
-    integ = integ.copy()
-    vw = np.empty((n, 3))
-    cmd = u.copy()
-    if planar:
-        cmd[:, 2] = -alt_gain * (alt - pos[followers, 2])
-    vw[followers] = np.einsum("kji,kj->ki", Ms[followers], cmd)
-    target = leader_p[leaders].copy()
-    if planar:
-        target[:, 2] = alt
-    e = target - pos[leaders]
-    vl = v_plan + gain * e + 0.5 * gain * gain * integ[leaders]
-    grow = ((np.hypot(vl[:, 0], vl[:, 1]) <= vmax_h) & (np.abs(vl[:, 2]) <= vmax_v)
-            & (np.linalg.norm(e, axis=1) < integ_radius) & ~braking[leaders])
-    integ[leaders] = np.clip(integ[leaders] + np.where(grow[:, None], e, 0.0) * step, -0.5, 0.5)
-    vw[leaders] = vl
-    h = np.hypot(vw[:, 0], vw[:, 1])
-    vw[:, :2] *= np.minimum(1.0, vmax_h / np.maximum(h, 1e-12))[:, None]
-    vw[:, 2] = np.clip(vw[:, 2], -vmax_v, vmax_v)
-    return np.einsum("kij,kj->ki", Ms, vw), integ
 
 
 def warm_up() -> None:
@@ -115,3 +124,5 @@ def warm_up() -> None:
         formation_setpoints(np.zeros((1, 3)), np.zeros((n, 3)), np.array([2], np.int64), np.array([0, 1], np.int64),
                             Ms, planar, 1.0, 1.0, np.zeros((n, 3)), np.zeros(3), 1.0, integ, np.zeros(n, np.bool_),
                             0.01, 0.25, 1.0, 0.5, np.zeros((n, 3)))
+    track(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), 1.0, 0.01, 0.25, 1.0, 0.5)
+    clip_world(np.zeros(3), 1.0, 0.5)

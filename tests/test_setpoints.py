@@ -7,7 +7,35 @@ import numpy as np
 import pytest
 
 from swarm import ned
-from swarm.setpoints import formation_setpoints, formation_setpoints_reference
+from swarm.setpoints import clip_world, formation_setpoints, track
+
+
+def formation_setpoints_reference(u, pos, followers, leaders, Ms, planar, alt, alt_gain, leader_p, v_plan, gain,
+                                  integ, braking, step, integ_radius, vmax_h, vmax_v):
+    """The daemon's former stacked numpy computation of the formation step (returns (ned, integ), or None):
+    the independent reference the kernel is checked against."""
+    if not np.all(np.isfinite(u)):
+        return None
+    n = pos.shape[0]
+    integ = integ.copy()
+    vw = np.empty((n, 3))
+    cmd = u.copy()
+    if planar:
+        cmd[:, 2] = -alt_gain * (alt - pos[followers, 2])
+    vw[followers] = np.einsum("kji,kj->ki", Ms[followers], cmd)
+    target = leader_p[leaders].copy()
+    if planar:
+        target[:, 2] = alt
+    e = target - pos[leaders]
+    vl = v_plan + gain * e + 0.5 * gain * gain * integ[leaders]
+    grow = ((np.hypot(vl[:, 0], vl[:, 1]) <= vmax_h) & (np.abs(vl[:, 2]) <= vmax_v)
+            & (np.linalg.norm(e, axis=1) < integ_radius) & ~braking[leaders])
+    integ[leaders] = np.clip(integ[leaders] + np.where(grow[:, None], e, 0.0) * step, -0.5, 0.5)
+    vw[leaders] = vl
+    h = np.hypot(vw[:, 0], vw[:, 1])
+    vw[:, :2] *= np.minimum(1.0, vmax_h / np.maximum(h, 1e-12))[:, None]
+    vw[:, 2] = np.clip(vw[:, 2], -vmax_v, vmax_v)
+    return np.einsum("kij,kj->ki", Ms, vw), integ
 
 
 def _case(rng, n, nl, planar):
@@ -72,3 +100,28 @@ def test_closed_forms_for_one_follower_and_one_leader():
     assert formation_setpoints(u, pos, np.array([1]), np.array([0]), Ms, False, 1.0, 2.0, np.zeros((2, 3)),
                                np.zeros(3), 1.0, integ, np.zeros(2, bool), 0.01, 0.25, 0.5, 1.0, out)
     np.testing.assert_allclose(out[1], [0.3, 0.4, 0.0], atol=1e-12)
+
+
+def test_one_vehicle_track_and_clip_are_the_formation_kernel_s():
+    """track / clip_world (the start-position flight and a brake's hold) against the reference's PI for
+    one row and the limits: command, integral update (or hold), and the clip of (3,) and (k, 3)."""
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        target, pos, v_ff = rng.normal(0, 0.3, 3), rng.normal(0, 0.3, 3), rng.normal(0, 0.2, 3)
+        integ = rng.uniform(-0.5, 0.5, 3)
+        gain, step, radius, vh, vv = 1.2, 0.01, float(rng.choice([0.25, 5.0])), 0.8, 0.4
+        e = target - pos
+        want = v_ff + gain * e + 0.5 * gain * gain * integ
+        grows = np.hypot(want[0], want[1]) <= vh and abs(want[2]) <= vv and np.linalg.norm(e) < radius
+        want_i = np.clip(integ + e * step, -0.5, 0.5) if grows else integ.copy()
+        got_i = integ.copy()
+        np.testing.assert_allclose(track(target, pos, v_ff, got_i, gain, step, radius, vh, vv), want, rtol=1e-12)
+        np.testing.assert_allclose(got_i, want_i, rtol=1e-12, atol=1e-15)
+    v = rng.normal(0, 1, (50, 3))
+    h = np.hypot(v[:, 0], v[:, 1])
+    want = v.copy()
+    want[:, :2] *= np.minimum(1.0, 0.5 / h)[:, None]
+    want[:, 2] = np.clip(v[:, 2], -0.3, 0.3)
+    np.testing.assert_allclose(clip_world(v, 0.5, 0.3), want, rtol=1e-12)
+    np.testing.assert_allclose(clip_world(v[3], 0.5, 0.3), want[3], rtol=1e-12)
+    assert clip_world(v, 0.5, 0.3) is not v and np.array_equal(v, v)  # the input is left alone
