@@ -143,3 +143,16 @@ def quat_from_world(q_world: np.ndarray, up_axis: str = DEFAULT_UP_AXIS) -> np.n
     if check_up_axis(up_axis) == "y":
         q = quat_multiply(quat_multiply(quat_conjugate(Q_Y_UP_TO_Z_UP), q), Q_Y_UP_TO_Z_UP)
     return q
+
+
+def linear_maps(up_axis: str = DEFAULT_UP_AXIS) -> tuple[np.ndarray, np.ndarray]:
+    """(P (3, 3), Q (4, 4)) with ``p @ P == position_to_world(p)`` (metres) and ``q @ Q ==
+    quat_to_world(q)`` for row stacks: both maps are linear, so the images of the basis are the whole of
+    them. Entries within 1e-12 of an integer are made exact (both are signed permutations), so finite
+    values map exactly. For the stacked live decoders (swarm.mocap.live, swarm.mocap.natnet_wire)."""
+    def clean(m: np.ndarray) -> np.ndarray:
+        r = np.round(m)
+        return np.where(np.abs(m - r) < 1e-12, r, m)
+
+    return clean(position_to_world(np.eye(3), up_axis, "m")), clean(quat_to_world(np.eye(4), up_axis))
+

@@ -288,21 +288,14 @@ def warm_up() -> None:
         decode_frame(memoryview(payload), names, up)
 
 
-def _linear_maps(up_axis: str) -> tuple[np.ndarray, np.ndarray]:
-    """(3, 3) and (4, 4) matrices with ``p @ P == axes.position_to_world(p)`` and
-    ``q @ Q == axes.quat_to_world(q)``: both maps are linear, so their images of the basis are
-    the whole of them (taken from :mod:`swarm.mocap.axes`, the one definition of the axes)."""
-    return (axes.position_to_world(np.eye(3), up_axis, "m"), axes.quat_to_world(np.eye(4), up_axis))
-
-
-_MAPS = {up: _linear_maps(up) for up in axes.UP_AXES}
+_MAPS = {up: axes.linear_maps(up) for up in axes.UP_AXES}
 
 
 def _to_world(pos: np.ndarray, quat: np.ndarray, up_axis: str) -> tuple[np.ndarray, np.ndarray]:
     """The one axis conversion of live poses into the Z-up world (via :mod:`swarm.mocap.axes`), for
     one pose or stacks (k, 3) / (k, 4) of unit quaternions: Y-up (x, y, z) -> (x, -z, y),
     q -> q_c q q_c* with q_c the +90 deg rotation about x; quaternions returned with w >= 0.
-    Evaluated as two small matrix products (:func:`_linear_maps`); new arrays either way
+    Evaluated as two small matrix products (:func:`swarm.mocap.axes.linear_maps`); new arrays either way
     (:func:`_decode_rows` computes the same for a whole record in one compiled loop)."""
     p_map, q_map = _MAPS[up_axis]
     pos = np.asarray(pos, dtype=float) @ p_map

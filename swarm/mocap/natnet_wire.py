@@ -479,20 +479,13 @@ def parse_frame(data, version: tuple[int, int], n: int | None = None) -> NatNetF
 # Axis maps (built once from swarm.mocap.axes: positions and the quaternion conjugation are linear)
 
 
-def _clean(m: np.ndarray) -> np.ndarray:
-    r = np.round(m)
-    return np.where(np.abs(m - r) < 1e-12, r, m)
-
-
 def axis_maps(up_axis: str) -> tuple[np.ndarray, np.ndarray] | None:
     """(P (3, 3), Q (4, 4)) with ``world position = p @ P`` and ``world quaternion = q @ Q``
     ([w, x, y, z]) for a source streaming `up_axis` up; None for 'z' (no change). Rows are the
     images of the basis vectors under :func:`axes.position_to_world` / :func:`axes.quat_to_world`."""
     if axes.check_up_axis(up_axis) == "z":
         return None
-    p = _clean(axes.position_to_world(np.eye(3), up_axis, "m"))
-    q = _clean(axes.quat_to_world(np.eye(4), up_axis))
-    return p, q
+    return axes.linear_maps(up_axis)
 
 
 def record_maps(up_axis: str) -> np.ndarray:

@@ -160,3 +160,16 @@ def test_bad_keys_raise():
     assert axes.check_euler_order("zyx") == "ZYX"
     assert axes.unit_key("Millimeters") == "mm" and axes.unit_key("Meters") == "m"
     assert axes.unit_key("Inches") is None
+
+
+def test_linear_maps_are_the_axis_conversions_as_exact_signed_permutations():
+    from swarm.mocap import axes as ax
+
+    rng = np.random.default_rng(6)
+    p, q = rng.normal(size=(50, 3)), rng.normal(size=(50, 4))
+    for up in ax.UP_AXES:
+        P, Q = ax.linear_maps(up)
+        np.testing.assert_allclose(p @ P, ax.position_to_world(p, up, "m"), atol=1e-15)
+        np.testing.assert_allclose(q @ Q, ax.quat_to_world(q, up), atol=1e-15)
+        for m in (P, Q):  # one +-1 per row and column, zeros elsewhere: finite values map exactly
+            assert set(np.unique(m)) <= {-1.0, 0.0, 1.0} and np.all(np.abs(m).sum(0) == 1) and np.all(np.abs(m).sum(1) == 1)
