@@ -28,7 +28,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from swarm.demo import free_udp_block  # noqa: E402
+from swarm.sim.demo import free_udp_block  # noqa: E402
 
 
 def grid_deployment(n: int, out: Path, duration: float, mocap: str = "optitrack", realtime: int = 0) -> Path:
@@ -69,8 +69,8 @@ def grid_deployment(n: int, out: Path, duration: float, mocap: str = "optitrack"
 
 def run_one(n: int, duration: float, speed: float, mocap: str = "optitrack", realtime: int = 0,
             sitl_sched: str = "batch") -> dict:
-    from swarm.config import load_scenario
-    from swarm.daemon import FlightDaemon
+    from swarm.config.scenario import load_scenario
+    from swarm.flight.daemon import FlightDaemon
 
     tmp = Path(tempfile.mkdtemp(prefix=f"bench_lat_{n}_"))
     cfg = grid_deployment(n, tmp, duration, mocap, realtime)

@@ -12,11 +12,11 @@ import time
 
 import numpy as np
 
-from swarm.config import ControlGains
-from swarm.controller import FormationController
-from swarm.formation import Formation, rigidity_report
-from swarm.kinematic import _euler_step
-from swarm.rotations import quat_to_matrix, random_quats
+from swarm.config.scenario import ControlGains
+from swarm.core.controller import FormationController
+from swarm.core.formation import Formation, rigidity_report
+from swarm.sim.kinematic import _euler_step
+from swarm.core.rotations import quat_to_matrix, random_quats
 
 
 def knn_formation(n: int, k: int, seed: int = 0) -> Formation:

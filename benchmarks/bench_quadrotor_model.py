@@ -21,14 +21,14 @@ from pathlib import Path
 
 import yaml
 
-from swarm.sweep import execute_run, load_sweep, run_sweep
+from swarm.sim.sweep import execute_run, load_sweep, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "configs" / "paper" / "fig3_tetrahedron_3d_quadrotor.yaml"
 
 
 def table(sweep_dir: Path) -> None:
-    from swarm.sweep_plot import format_statistics, law_statistics, load_rows
+    from swarm.report.sweep_plot import format_statistics, law_statistics, load_rows
 
     rows = load_rows(sweep_dir)
     for model in sorted({r["model"] for r in rows}):

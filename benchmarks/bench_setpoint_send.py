@@ -1,7 +1,7 @@
 """Cost of sending one SET_POSITION_TARGET_LOCAL_NED to every vehicle (one mocap frame's setpoints).
 
 pymavlink's ``set_position_target_local_ned_send`` once per link (the arguments already Python
-floats, as favourable to it as it gets) against ``swarm.mavpack.SetpointSender.send`` for all links
+floats, as favourable to it as it gets) against ``swarm.vehicles.mavlink.mavpack.SetpointSender.send`` for all links
 at once; plain, with a tlog (one shared TlogWriter, as the daemon has), and with signing.  Each link is
 a VehicleLink on udpout to its own bound loopback socket, drained between timed batches.
 
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.link import MASK_VELOCITY_YAW, TlogWriter, VehicleLink
-from swarm.mavpack import SetpointSender
+from swarm.vehicles.mavlink.link import MASK_VELOCITY_YAW, TlogWriter, VehicleLink
+from swarm.vehicles.mavlink.mavpack import SetpointSender
 
 KEY = bytes(range(32))
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import yaml
 
-from swarm.sweep import execute_run, load_sweep, run_sweep
+from swarm.sim.sweep import execute_run, load_sweep, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "configs" / "paper" / "fig3_tetrahedron_3d.yaml"

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.config import load_scenario
-from swarm.formation import Formation
-from swarm.kinematic import settling_time, simulate, total_disturbance_local
+from swarm.config.scenario import load_scenario
+from swarm.core.formation import Formation
+from swarm.sim.kinematic import settling_time, simulate, total_disturbance_local
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from swarm.formation import (
+from swarm.core.formation import (
     Formation,
     complete_edges,
     f_of_positions,

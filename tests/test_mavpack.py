@@ -1,4 +1,4 @@
-"""swarm.mavpack.SetpointSender: packets byte-identical to pymavlink's, link state kept consistent.
+"""swarm.vehicles.mavlink.mavpack.SetpointSender: packets byte-identical to pymavlink's, link state kept consistent.
 
 The reference is always pymavlink itself: a "twin" MAVLink object with a copy of the link's state
 (seq, source ids, signing) that builds the same messages with set_position_target_local_ned_send.
@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.link import MASK_POSITION_YAW, MASK_VELOCITY_YAW, TlogWriter, VehicleLink, mavlink, mavutil
-from swarm.mavpack import CRC_EXTRA, MSG_ID, ROW_DTYPE, SetpointSender, finish_rows, x25crc
+from swarm.vehicles.mavlink.link import MASK_POSITION_YAW, MASK_VELOCITY_YAW, TlogWriter, VehicleLink, mavlink, mavutil
+from swarm.vehicles.mavlink.mavpack import CRC_EXTRA, MSG_ID, ROW_DTYPE, SetpointSender, finish_rows, x25crc
 
 KEY = bytes(range(32))
 RNG_SEED = 20240611

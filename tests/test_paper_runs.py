@@ -5,10 +5,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from swarm.config import load_scenario
-from swarm.kinematic import settling_time, simulate
-from swarm.law import sig
-from swarm.rotations import quat_to_matrix
+from swarm.config.scenario import load_scenario
+from swarm.sim.kinematic import settling_time, simulate
+from swarm.core.law import sig
+from swarm.core.rotations import quat_to_matrix
 
 
 def _run(paper_dir, name, **control):

@@ -14,11 +14,11 @@ import pytest
 import yaml
 
 from swarm.cli import main
-from swarm.config import Ctx, load_scenario, parse_control, parse_simulation
+from swarm.config.scenario import Ctx, load_scenario, parse_control, parse_simulation
 from swarm.errors import ConfigError
-from swarm.kinematic import simulate, total_disturbance_local
-from swarm.quadrotor import FlightFault, leader_displacement, simulate_quadrotor
-from swarm.rotations import quat_to_matrix, yaw_of_quat
+from swarm.sim.kinematic import simulate, total_disturbance_local
+from swarm.sim.quadrotor import FlightFault, leader_displacement, simulate_quadrotor
+from swarm.core.rotations import quat_to_matrix, yaw_of_quat
 
 BIAS = {3: [0.3, -0.1, 0.1], 4: [-0.2, 0.2, -0.1]}  # a different direction per follower: signs per axis
 CF_GAINS = {"kp": 0.05, "ke": 0.05, "alpha": 0.5}
@@ -184,7 +184,7 @@ def test_frames_are_headings_and_runs_are_reproducible(paper_dir):
               quadrotor={"wind": {"sigma": [0.3, 0.3, 0.1]}, "position_noise": 0.002, "seed": 5})
     assert not np.array_equal(simulate_quadrotor(s5, progress=False).positions, a.positions)
     # the vehicles fly with their frames' yaw
-    from swarm.quadrotor import make_bank
+    from swarm.sim.quadrotor import make_bank
 
     bank = make_bank(s, frames)
     assert np.allclose(bank.yaw, yaw_of_quat(frames))

@@ -5,7 +5,7 @@ import io
 
 import numpy as np
 
-from swarm.recorder import RunRecorder
+from swarm.flight.recorder import RunRecorder
 
 
 def _csv_line(fields) -> str:

@@ -8,10 +8,10 @@ import numpy as np
 
 from conftest import SHARED
 from swarm.cli import main
-from swarm.config import load_scenario
-from swarm.kinematic import simulate
+from swarm.config.scenario import load_scenario
+from swarm.sim.kinematic import simulate
 from swarm.mocap.synthetic import SyntheticSource
-from swarm.replay import replay
+from swarm.sim.replay import replay
 
 
 def _sim_and_source(paper_dir, lose=None):

@@ -5,13 +5,13 @@ import warnings
 import numpy as np
 import pytest
 
-from swarm.config import ControlGains
-from swarm.controller import FormationController
+from swarm.config.scenario import ControlGains
+from swarm.core.controller import FormationController
 from swarm.errors import GeometryFault
-from swarm.formation import Formation, complete_edges
-from swarm.law import FtissLaw, GeometryWarning, sig
-from swarm.rotations import quat_multiply, quat_to_matrix, random_quats
-from swarm.sensing import VirtualSensor
+from swarm.core.formation import Formation, complete_edges
+from swarm.core.law import FtissLaw, GeometryWarning, sig
+from swarm.core.rotations import quat_multiply, quat_to_matrix, random_quats
+from swarm.core.sensing import VirtualSensor
 
 
 def _all_pairs(n):

@@ -1,4 +1,4 @@
-"""swarm.setpoints: the formation step's vehicle commands in one kernel == the stacked numpy computation
+"""swarm.flight.setpoints: the formation step's vehicle commands in one kernel == the stacked numpy computation
 (followers M^T u with the 2D altitude loop, leaders PI with anti-windup, speed limits, M v), and closed
 forms for a single vehicle."""
 import math
@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from swarm import ned
-from swarm.setpoints import clip_world, formation_setpoints, track
+from swarm.vehicles.mavlink import ned
+from swarm.flight.setpoints import clip_world, formation_setpoints, track
 
 
 def formation_setpoints_reference(u, pos, followers, leaders, Ms, planar, alt, alt_gain, leader_p, v_plan, gain,

@@ -9,10 +9,10 @@ import pytest
 import yaml
 
 from swarm.cli import main
-from swarm.config import Ctx, load_scenario, parse_control, parse_simulation
+from swarm.config.scenario import Ctx, load_scenario, parse_control, parse_simulation
 from swarm.errors import ConfigError, GeometryFault
-from swarm.kinematic import settling_time, simulate
-from swarm.sweep import COLUMNS, METRIC_COLUMNS, build_scenario, execute_run, load_sweep, run_sweep
+from swarm.sim.kinematic import settling_time, simulate
+from swarm.sim.sweep import COLUMNS, METRIC_COLUMNS, build_scenario, execute_run, load_sweep, run_sweep
 
 SHORT = {"duration": 2.0, "dt": 0.002}
 
@@ -135,7 +135,7 @@ def test_invalid_parameter_sets_and_faults_are_recorded_not_fatal(tmp_path, monk
     def boom(*a, **k):
         raise GeometryFault("agents 3 and 4 coincide at t = 1.2 s")
 
-    monkeypatch.setattr("swarm.kinematic.simulate", boom)
+    monkeypatch.setattr("swarm.sim.kinematic.simulate", boom)
     row = execute_run(sw.runs[0])
     assert row["failure"] == "geometry fault: agents 3 and 4 coincide at t = 1.2 s"
     assert set(row) == set(COLUMNS)
@@ -206,7 +206,7 @@ def test_cli_sweep_then_plot(tmp_path, capsys):
 
 
 def test_model_axis_runs_both_models_with_identical_columns(tmp_path, paper_dir):
-    from swarm.quadrotor import simulate_quadrotor
+    from swarm.sim.quadrotor import simulate_quadrotor
 
     p = _write(tmp_path, {"grid": {"model": ["kinematic", "quadrotor"]}, "repeats": 2, "sample_dt": 0.01,
                           "dt": 0.001, "random": {"n": 1, "seed": 3, "frames_seed": "random"}},

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import sys
 
-from swarm.config import _SECTIONS, Ctx, _load_yaml, load_scenario, parse_control, parse_formation
+from swarm.config.scenario import _SECTIONS, Ctx, _load_yaml, load_scenario, parse_control, parse_formation
 from swarm.errors import ConfigError
-from swarm.formation import rigidity_report
+from swarm.core.formation import rigidity_report
 
 NAME = "check"
 ORDER = 10

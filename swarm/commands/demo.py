@@ -19,7 +19,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from swarm.demo import run_demo
+    from swarm.sim.demo import run_demo
 
     if not args.speed > 0:
         raise UserError(f"--speed must be > 0, got {args.speed}")
@@ -33,7 +33,7 @@ def run(args) -> int:
               f"(mean over the last 10 %: {summary['error_norm_settled_mean']:.3f}); follower estimate "
               f"{[round(x, 3) for x in summary['w_hat_final']['3']]} m/s in its own NED frame")
     try:
-        from swarm.plotting import plot_run
+        from swarm.report.plotting import plot_run
 
         for p in plot_run(run_dir):
             print(f"  {p}")

@@ -17,8 +17,8 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from swarm.deployment import load_vehicles
-    from swarm.link import VehicleLink, mavlink
+    from swarm.config.deployment import load_vehicles
+    from swarm.vehicles.mavlink.link import VehicleLink, mavlink
 
     vehicles, key, gcs = load_vehicles(args.config)
     links = [VehicleLink(a, v.mavlink, v.sysid, v.compid, gcs_sysid=gcs, gcs_compid=191, baud=v.baud, signing_key=key)

@@ -16,13 +16,13 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from swarm.plotting import plot_run
+    from swarm.report.plotting import plot_run
 
     d = Path(args.run_dir)
     if not d.is_dir():
         raise UserError(f"{d}: not a directory")
     if (d / "sweep.csv").is_file():  # a sweep directory (`swarm sweep`): the aggregate figures
-        from swarm.sweep_plot import plot_sweep
+        from swarm.report.sweep_plot import plot_sweep
 
         for path in plot_sweep(d):
             print(path)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from swarm.config import load_scenario
+from swarm.config.scenario import load_scenario
 from swarm.errors import UserError
 
 NAME = "replay"
@@ -22,8 +22,8 @@ def add_arguments(p):
 
 def run(args) -> int:
     from swarm.mocap.motive_csv import MotiveCsvSource
-    from swarm.replay import replay, write_replay
-    from swarm.run_replay import is_run_dir
+    from swarm.sim.replay import replay, write_replay
+    from swarm.sim.run_replay import is_run_dir
 
     import json
 
@@ -41,7 +41,7 @@ def run(args) -> int:
         raise UserError(f"{args.scenario}: replay needs a mocap section with bodies: {{agent id: rigid body name}}")
     kind = "recording" if src.is_dir() else (mocap.type if mocap.type in ("motive_csv", "recording") else "motive_csv")
     if kind == "recording":
-        from swarm.run_replay import RecordingSource
+        from swarm.sim.run_replay import RecordingSource
 
         if not is_run_dir(src):
             raise UserError(f"{src}: not a run directory of `swarm run` (no mocap.csv / config.yaml)")
@@ -70,9 +70,9 @@ def _replay_run_dir(src: Path, out: Path) -> int:
 
     import numpy as np
 
-    from swarm.formation import f_of_positions
-    from swarm.output import timeseries_header
-    from swarm.run_replay import replay_run
+    from swarm.core.formation import f_of_positions
+    from swarm.report.output import timeseries_header
+    from swarm.sim.run_replay import replay_run
 
     r = replay_run(src)
     f = r.scenario.formation

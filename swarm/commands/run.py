@@ -24,8 +24,8 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from swarm.config import load_scenario
-    from swarm.daemon import FlightDaemon
+    from swarm.config.scenario import load_scenario
+    from swarm.flight.daemon import FlightDaemon
 
     s = load_scenario(args.deployment)
     if "vehicles" not in s.sections or "mocap" not in s.sections:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from swarm.config import MODELS, Ctx, load_scenario, parse_control, parse_simulation
+from swarm.config.scenario import MODELS, Ctx, load_scenario, parse_control, parse_simulation
 from swarm.errors import UserError
 
 NAME = "simulate"
@@ -30,9 +30,9 @@ def add_arguments(p):
 
 def run(args) -> int:
     from swarm.errors import GeometryFault
-    from swarm.kinematic import simulate
-    from swarm.output import write_outputs
-    from swarm.quadrotor import FlightFault, simulate_quadrotor
+    from swarm.sim.kinematic import simulate
+    from swarm.report.output import write_outputs
+    from swarm.sim.quadrotor import FlightFault, simulate_quadrotor
 
     s = load_scenario(args.scenario, require_simulation=True)
     if args.duration is not None and args.duration <= 0:

@@ -24,7 +24,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from swarm.sweep import CSV_NAME, _prepare_table, load_sweep, run_sweep
+    from swarm.sim.sweep import CSV_NAME, _prepare_table, load_sweep, run_sweep
 
     if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers must be >= 1, got {args.workers}")

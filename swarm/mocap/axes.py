@@ -1,7 +1,7 @@
 """Axes and units of mocap sources, in one place.
 
 Inside `swarm/` the world frame is Z-up, right-handed, metres; quaternions are [w, x, y, z]
-and rotate a body's own axes into the world (see :mod:`swarm.rotations`).
+and rotate a body's own axes into the world (see :mod:`swarm.core.rotations`).
 
 A Y-up source (OptiTrack Motive's default) is converted by the proper rotation
 
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.rotations import quat_conjugate, quat_from_axis_angle, quat_multiply
+from swarm.core.rotations import quat_conjugate, quat_from_axis_angle, quat_multiply
 
 #: Up axes a source may have. 'z' means already in the world convention.
 UP_AXES = ("y", "z")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import yaml
 
-from swarm.demo import free_udp_block, on_free_ports  # noqa: F401 (tests import free_udp_block from here)
+from swarm.sim.demo import free_udp_block, on_free_ports  # noqa: F401 (tests import free_udp_block from here)
 
 ROOT = Path(__file__).resolve().parents[2]
 SITL_CONFIGS = ROOT / "configs" / "sitl"

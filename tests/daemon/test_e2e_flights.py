@@ -84,7 +84,7 @@ def test_replay_of_a_flight_reproduces_its_setpoints_exactly(tmp_path):
     rep = json.loads((tmp_path / "rep" / "summary.json").read_text())
     assert rep["identical"] and rep["frames"] == s["formation_frames"] > 500
     # `swarm plot` works on the live run directory
-    from swarm.plotting import plot_run
+    from swarm.report.plotting import plot_run
 
     pngs = plot_run(out)
     assert {p.name for p in pngs} >= {"trajectories.png", "errors.png", "estimates.png", "commands.png"}

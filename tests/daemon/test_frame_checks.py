@@ -10,9 +10,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from swarm.config import load_scenario
-from swarm.daemon import Abort, FlightDaemon, Vehicle
-from swarm.rotations import quat_from_axis_angle
+from swarm.config.scenario import load_scenario
+from swarm.flight.daemon import Abort, FlightDaemon, Vehicle
+from swarm.core.rotations import quat_from_axis_angle
 from tests.daemon.daemon_helpers import deployment
 
 
@@ -80,7 +80,7 @@ def test_drift_the_other_way_and_across_pi(tmp_path):
 
 
 def test_closest_pair_is_the_brute_force_minimum():
-    from swarm.safety import closest_pair
+    from swarm.flight.safety import closest_pair
 
     rng = np.random.default_rng(5)
     for n in (2, 3, 17, 100):
@@ -132,7 +132,7 @@ def test_realtime_priority_config_and_effect(tmp_path, monkeypatch):
 
 
 def test_brake_mask_is_the_lost_bodies_and_their_observers():
-    from swarm.safety import brake_mask
+    from swarm.flight.safety import brake_mask
 
     rng = np.random.default_rng(9)
     for _ in range(50):

@@ -26,8 +26,8 @@ FLIGHT = {"duration": 12.0, "hover_time": 1.0}
 
 def _in_process(tmp_path, inject, speed=6.0, tag="run"):
     """Fly an in-process FlightDaemon against a `swarm sitl` process; ``inject(daemon)`` patches it."""
-    from swarm.config import load_scenario
-    from swarm.daemon import FlightDaemon
+    from swarm.config.scenario import load_scenario
+    from swarm.flight.daemon import FlightDaemon
 
     f = prepare(tmp_path, TRI, {"flight": FLIGHT}, tag)
     with Sitl(f.cfg, speed=speed, extra=["--truth", str(f.truth_path)], log=tmp_path / f"{tag}-sitl.log"):

@@ -16,7 +16,7 @@ import pytest
 from sitl.natnet import NatNetServer, circle_poses
 from swarm.errors import ConfigError, UserError
 from swarm.mocap.live import LiveSource, open_live_source
-from swarm.rotations import quat_from_yaw, quat_multiply, quat_conjugate, yaw_of_quat
+from swarm.core.rotations import quat_from_yaw, quat_multiply, quat_conjugate, yaw_of_quat
 
 pytest.importorskip("motioncapture")
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from swarm.mocap import axes
-from swarm.rotations import (
+from swarm.core.rotations import (
     quat_from_axis_angle,
     quat_multiply,
     quat_to_matrix,

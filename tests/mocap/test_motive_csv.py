@@ -17,7 +17,7 @@ import pytest
 from swarm.errors import ConfigError
 from swarm.mocap import axes
 from swarm.mocap.motive_csv import MotiveCsvSource, read_motive_csv
-from swarm.rotations import quat_to_matrix, random_quats
+from swarm.core.rotations import quat_to_matrix, random_quats
 
 from conftest import SHARED  # noqa: E402  (tests/conftest.py: finds shared/ wherever CI lays it)
 

@@ -26,7 +26,7 @@ from swarm.mocap import axes
 from swarm.mocap import natnet_wire as nw
 from swarm.mocap.natnet_client import NatNetSource, open_natnet_source
 from swarm.mocap.natnet_wire import NatNetFormatError
-from swarm.rotations import quat_multiply
+from swarm.core.rotations import quat_multiply
 
 HOST = "127.0.0.1"
 NAMES = ["cf1", "cf2", "cf3", "cf4"]

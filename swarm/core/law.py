@@ -10,7 +10,7 @@ with f_ij computed from local bearings by eq. (7) (2D) or eq. (10) (3D). alpha =
 adaptive baseline, k_e = 0 the baseline without disturbance estimate.
 
 Nothing here sees a position, a distance or a world-frame vector: the input is
-:class:`swarm.sensing.Bearings`. The estimate is integrated with the time since the previous
+:class:`swarm.core.sensing.Bearings`. The estimate is integrated with the time since the previous
 measurement (forward Euler, variable dt), so the same object serves a fixed-step simulation and
 jittery mocap frames.
 
@@ -28,7 +28,7 @@ import numba
 import numpy as np
 
 from swarm.errors import GeometryFault
-from swarm.sensing import Bearings
+from swarm.core.sensing import Bearings
 
 
 class GeometryWarning(UserWarning):

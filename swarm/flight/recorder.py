@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from swarm.link import TlogWriter
+from swarm.vehicles.linklog import TlogWriter
 
 
 EOL = "\r\n"  # the csv module's line terminator (the header rows are written by csv.writer)

@@ -10,7 +10,7 @@ i's frame only:
   points of j's ball where the lines from i are tangent, in a plane containing i and j.
 
 This is the only place where positions are turned into measurements; the law
-(:mod:`swarm.law`) receives :class:`Bearings` and nothing else.
+(:mod:`swarm.core.law`) receives :class:`Bearings` and nothing else.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numba
 import numpy as np
 
 from swarm.errors import GeometryFault
-from swarm.rotations import quat_to_matrix
+from swarm.core.rotations import quat_to_matrix
 
 #: Two agents closer than this (metres) are coincident: no bearing exists.
 COINCIDENT_EPS = 1e-9

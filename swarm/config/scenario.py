@@ -16,8 +16,8 @@ import numpy as np
 import yaml
 
 from swarm.errors import ConfigError
-from swarm.formation import Formation, complete_edges, edge_lengths, realize_distances, rigidity_report
-from swarm.rotations import quat_normalize, random_quats
+from swarm.core.formation import Formation, complete_edges, edge_lengths, realize_distances, rigidity_report
+from swarm.core.rotations import quat_normalize, random_quats
 
 #: Leaders' initial positions must realise the desired leader-leader distances within
 #: LEADER_TOL_ABS + LEADER_TOL_REL * l* (metres): the law never acts on those edges.
@@ -748,5 +748,5 @@ def _live_client_keys(kind: str) -> set[str]:
 
 register_section("mocap", parse_mocap)
 
-# The deployment sections (vehicles, sitl, signing) live in swarm.deployment and register themselves.
-from swarm import deployment as _deployment  # noqa: E402,F401
+# The deployment sections (vehicles, sitl, signing) live in swarm.config.deployment and register themselves.
+from swarm.config import deployment as _deployment  # noqa: E402,F401

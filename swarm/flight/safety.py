@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from swarm import ned
+from swarm.vehicles.mavlink import ned
 
 
 def brake_mask(lost: np.ndarray, sees: np.ndarray, steering: bool, observers: bool) -> np.ndarray:

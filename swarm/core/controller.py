@@ -1,7 +1,7 @@
 """The one data path of the ground station: world poses -> local bearings -> law -> local command.
 
-:class:`FormationController` joins :class:`swarm.sensing.VirtualSensor` (the only part that
-sees positions) and :class:`swarm.law.FtissLaw` (which sees only bearings). The kinematic
+:class:`FormationController` joins :class:`swarm.core.sensing.VirtualSensor` (the only part that
+sees positions) and :class:`swarm.core.law.FtissLaw` (which sees only bearings). The kinematic
 simulator, replay and the flight daemon all use it.
 """
 
@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.config import ControlGains
-from swarm.formation import Formation
-from swarm.law import FtissLaw
-from swarm.sensing import VirtualSensor
+from swarm.config.scenario import ControlGains
+from swarm.core.formation import Formation
+from swarm.core.law import FtissLaw
+from swarm.core.sensing import VirtualSensor
 
 
 class FormationController:

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from swarm import __version__
-from swarm.config import Scenario
-from swarm.kinematic import SimResult, settling_time, total_disturbance_local
+from swarm.config.scenario import Scenario
+from swarm.sim.kinematic import SimResult, settling_time, total_disturbance_local
 
 
 def timeseries_header(scenario: Scenario) -> list[str]:

@@ -68,8 +68,8 @@ def demo_deployment(out: Path, config: Path = DEMO_CONFIG, duration: float | Non
 
 
 def run_demo(out: Path, speed: float = 2.0, duration: float | None = None) -> dict:
-    from swarm.config import load_scenario
-    from swarm.daemon import FlightDaemon
+    from swarm.config.scenario import load_scenario
+    from swarm.flight.daemon import FlightDaemon
 
     out = Path(out)
     if (out / "run" / "events.jsonl").exists():

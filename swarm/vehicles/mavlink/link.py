@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from swarm.vehicles.linklog import TlogWriter  # noqa: F401 (re-exported)
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
@@ -29,42 +31,6 @@ FORCE_CODE = 21196
 MASK_VELOCITY_YAW = 0b0000_1001_1100_0111
 #: type_mask for position + yaw
 MASK_POSITION_YAW = 0b0000_1001_1111_1000
-
-
-class TlogWriter:
-    """Every MAVLink packet in and out, as a .tlog (flushed as written; thread-safe)."""
-
-    def __init__(self, path: Path):
-        self.path = Path(path)
-        self._f = open(self.path, "ab", buffering=1 << 16)  # flushed by flush() once per loop pass / frame
-        self._lock = threading.Lock()
-        self.count = 0
-
-    def write(self, buf: bytes, wall: float | None = None) -> None:
-        usec = int((time.time() if wall is None else wall) * 1e6) & ~3
-        with self._lock:
-            if self._f is not None:
-                self._f.write(struct.pack(">Q", usec) + bytes(buf))
-                self.count += 1
-
-    def write_block(self, block: bytes, count: int) -> None:
-        """Append ``count`` pre-built records (8-byte stamp + packet each; swarm.mavpack's batches)."""
-        with self._lock:
-            if self._f is not None:
-                self._f.write(block)
-                self.count += count
-
-    def flush(self) -> None:
-        with self._lock:
-            if self._f is not None and self.count != getattr(self, "_flushed", -1):
-                self._f.flush()
-                self._flushed = self.count
-
-    def close(self) -> None:
-        with self._lock:
-            if self._f is not None:
-                self._f.close()
-                self._f = None
 
 
 @dataclass

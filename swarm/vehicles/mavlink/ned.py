@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from swarm.rotations import matrix_to_quat, quat_to_matrix
+from swarm.core.rotations import matrix_to_quat, quat_to_matrix
 
 F_ZUP_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FLU_FRD = np.diag([1.0, -1.0, -1.0])

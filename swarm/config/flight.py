@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm.config import Ctx, agent_id, as_float, as_vector, check_keys, positive, register_section
+from swarm.config.scenario import Ctx, agent_id, as_float, as_vector, check_keys, positive, register_section
 
 
 @dataclass(frozen=True)

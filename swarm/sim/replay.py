@@ -1,6 +1,6 @@
 """Replay: the ground station's sensing and law run on recorded poses, as fast as they go.
 
-The same data path as flight (:class:`swarm.controller.FormationController`): a mocap frame ->
+The same data path as flight (:class:`swarm.core.controller.FormationController`): a mocap frame ->
 local bearings -> law -> velocity setpoint in each follower's own frame. Each follower's local
 frame is fixed, as the paper's Q_i is: the heading (yaw-only) frame of its rigid body at its
 first valid pose (or a frame given by the caller, e.g. the one a flight recorded). The estimate
@@ -24,15 +24,15 @@ from typing import Iterable
 import numpy as np
 
 from swarm import __version__
-from swarm.config import Scenario
-from swarm.controller import FormationController
+from swarm.config.scenario import Scenario
+from swarm.core.controller import FormationController
 from swarm.errors import GeometryFault, UserError
-from swarm.formation import f_of_positions
-from swarm.kinematic import settling_time
+from swarm.core.formation import f_of_positions
+from swarm.sim.kinematic import settling_time
 from swarm.mocap.health import MocapHealth
 from swarm.mocap.source import PoseFrame
-from swarm.output import timeseries_header
-from swarm.rotations import quat_from_yaw, yaw_of_quat
+from swarm.report.output import timeseries_header
+from swarm.core.rotations import quat_from_yaw, yaw_of_quat
 
 
 @dataclass

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.errors import UserError
-from swarm.sweep import CSV_NAME, read_table
+from swarm.sim.sweep import CSV_NAME, read_table
 
 LAW_ORDER = ("FTISS alpha<1", "alpha=1", "ke=0")
 LAW_COLOR = {"FTISS alpha<1": "tab:blue", "alpha=1": "tab:orange", "ke=0": "tab:red"}

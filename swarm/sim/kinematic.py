@@ -14,10 +14,10 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from swarm.config import Scenario
-from swarm.controller import FormationController
-from swarm.formation import f_of_positions
-from swarm.rotations import quat_to_matrix
+from swarm.config.scenario import Scenario
+from swarm.core.controller import FormationController
+from swarm.core.formation import f_of_positions
+from swarm.core.rotations import quat_to_matrix
 
 
 @numba.njit(cache=True)

@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from swarm.config import (
+from swarm.config.scenario import (
     MODELS,
     Ctx,
     Scenario,
@@ -215,7 +215,7 @@ def load_sweep(path: str | Path) -> Sweep:
     base_path = (path.parent / top["base"]).resolve()
     if not base_path.is_file():
         raise ctx.fail("base", f"no such scenario file {base_path}")
-    from swarm.config import load_scenario
+    from swarm.config.scenario import load_scenario
 
     base = load_scenario(base_path, require_simulation=True)
     dim = base.formation.dimension
@@ -407,7 +407,7 @@ def build_scenario(spec: RunSpec) -> Scenario:
 
 def metrics(scenario: Scenario, res) -> dict[str, Any]:
     """The per-run figures of merit (see docs/sweeps.md for their definitions)."""
-    from swarm.kinematic import settling_time, total_disturbance_local
+    from swarm.sim.kinematic import settling_time, total_disturbance_local
 
     f, sim = scenario.formation, scenario.simulation
     norm = np.linalg.norm(res.errors, axis=1)
@@ -438,7 +438,8 @@ def metrics(scenario: Scenario, res) -> dict[str, Any]:
 
 def execute_run(spec: RunSpec) -> dict[str, Any]:
     """Run one spec; always returns a full row (failures recorded in ``failure``), never raises."""
-    from swarm import kinematic, quadrotor
+    from swarm.sim import kinematic
+    from swarm.sim import quadrotor
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {c: None for c in COLUMNS}

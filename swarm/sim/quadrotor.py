@@ -3,7 +3,7 @@
 Each agent is a :class:`sitl.vehicles.VehicleBank` vehicle (6-DoF physics, Crazyflie PID cascade,
 wind, an onboard estimator) stepped at the physics rate 1/dt. The ground station runs at
 ``simulation.quadrotor.control_rate`` through the same data path as the kinematic model and the
-flight daemon, :class:`swarm.controller.FormationController`, on the vehicles' true positions (plus
+flight daemon, :class:`swarm.core.controller.FormationController`, on the vehicles' true positions (plus
 optional measurement noise):
 
 - followers: the law's command ^i u_i (local frame) is rotated into the world with Q_i and sent as a
@@ -35,11 +35,11 @@ import time
 
 import numpy as np
 
-from swarm.config import Scenario, sitl_params
-from swarm.controller import FormationController
-from swarm.formation import f_of_positions
-from swarm.kinematic import SimResult
-from swarm.rotations import quat_to_matrix, yaw_of_quat
+from swarm.config.scenario import Scenario, sitl_params
+from swarm.core.controller import FormationController
+from swarm.core.formation import f_of_positions
+from swarm.sim.kinematic import SimResult
+from swarm.core.rotations import quat_to_matrix, yaw_of_quat
 
 #: A vehicle tilted further than this (deg) has lost control (the PID cascade limits it to 20 deg).
 MAX_TILT_DEG = 60.0

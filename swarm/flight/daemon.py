@@ -24,21 +24,21 @@ from typing import Any
 
 import numpy as np
 
-from swarm import ned
-from swarm.clock import SimClock, WallClock
-from swarm.config import Scenario
-from swarm.controller import FormationController
+from swarm.vehicles.mavlink import ned
+from swarm.flight.clock import SimClock, WallClock
+from swarm.config.scenario import Scenario
+from swarm.core.controller import FormationController
 from swarm.errors import GeometryFault, UserError
-from swarm.flight_config import FlightConfig, Limits, RelayMocap
-from swarm.formation import f_of_positions
-from swarm.kinematic import settling_time
-from swarm.link import MASK_VELOCITY_YAW, MODE_NAMES, VehicleLink, mavlink
-from swarm.mavpack import SetpointSender
-from swarm.setpoints import clip_world, formation_setpoints, track
-from swarm.setpoints import warm_up as setpoints_warm_up
+from swarm.config.flight import FlightConfig, Limits, RelayMocap
+from swarm.core.formation import f_of_positions
+from swarm.sim.kinematic import settling_time
+from swarm.vehicles.mavlink.link import MASK_VELOCITY_YAW, MODE_NAMES, VehicleLink, mavlink
+from swarm.vehicles.mavlink.mavpack import SetpointSender
+from swarm.flight.setpoints import clip_world, formation_setpoints, track
+from swarm.flight.setpoints import warm_up as setpoints_warm_up
 from swarm.mocap.health import MocapHealth
-from swarm.recorder import RunRecorder
-from swarm.safety import brake_mask, closest_pair, fence_breaches, heading_disagreement_deg
+from swarm.flight.recorder import RunRecorder
+from swarm.flight.safety import brake_mask, closest_pair, fence_breaches, heading_disagreement_deg
 
 
 #: telemetry rates the daemon asks each vehicle for (Hz; 0 = off). It reads attitude (heading check),
@@ -687,7 +687,7 @@ class FlightDaemon:
 
     def _track(self, k: int, target: np.ndarray, v_ff: np.ndarray, dt: float, gain: float) -> np.ndarray:
         """PI tracking of a world target on mocap -> world velocity (a biased vehicle would drift on P alone);
-        the formation kernel's own PI (swarm.setpoints.track), with this vehicle's integral."""
+        the formation kernel's own PI (swarm.flight.setpoints.track), with this vehicle's integral."""
         return track(target, self.pos[k], v_ff, self._integ[k], gain, dt, self.INTEG_RADIUS,
                      self.lim.max_horizontal_speed, self.lim.max_vertical_speed)
 
@@ -850,14 +850,14 @@ class FlightDaemon:
         v_plan = np.asarray(self.s.leader_velocity(t), dtype=float)
         step = min(dt, 0.1)
         self._leader_p += v_plan * dt  # the leaders' planned positions (eq. 29's common velocity)
-        # every vehicle's NED setpoint in one kernel (swarm.setpoints): followers from the law (their
+        # every vehicle's NED setpoint in one kernel (swarm.flight.setpoints): followers from the law (their
         # frames; a separate altitude loop in 2D), leaders PI on their plan (no windup), speed limits
         vn = np.empty((f.n, 3))
         planar, alt, alt_gain, gain, radius, vmax_h, vmax_v = self._sp_consts
         if not formation_setpoints(u, self.pos, self._F, self._L, self._Ms, planar, alt, alt_gain, self._leader_p,
                                    v_plan, gain, self._integ, braking, float(step), radius, vmax_h, vmax_v, vn):
             raise Abort("non-finite command from the law", brake=True)
-        if not self.dry_run:  # one packed batch (swarm.mavpack: byte-identical to pymavlink, ~2 us a vehicle)
+        if not self.dry_run:  # one packed batch (swarm.vehicles.mavlink.mavpack: byte-identical to pymavlink, ~2 us a vehicle)
             go = self._all_k[~braking]
             boot = np.fromiter((v.link.state.time_boot_ms or 0 for v in self.vehicles), np.int64, f.n)
             self._sender.send(go, boot[go], MASK_VELOCITY_YAW, 0.0, vn[go], self._yaw_hold[go])

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm.config import (
+from swarm.config.scenario import (
     Ctx, _load_yaml, agent_id, as_float, as_vector, check_keys, load_scenario, positive, register_section,
 )
 from swarm.errors import ConfigError
@@ -110,7 +110,7 @@ def parse_endpoint(ctx: Ctx, where: str, v: Any) -> str:
 
 
 def parse_vehicles(obj: Any, ctx: Ctx, top: dict[str, Any]) -> dict[str, VehicleLink]:
-    from swarm.rotations import quat_from_axis_angle
+    from swarm.core.rotations import quat_from_axis_angle
 
     if not isinstance(obj, dict) or not obj:
         raise ctx.fail("vehicles", "expected a mapping {agent id: {sysid, mavlink, rigid_body}}")
@@ -522,7 +522,7 @@ register_section("sitl", parse_sitl)
 register_section("signing", parse_signing)
 
 # The daemon sections (flight, limits, relay_mocap) register themselves too.
-from swarm import flight_config as _flight_config  # noqa: E402,F401
+from swarm.config import flight as _flight_config  # noqa: E402,F401
 
 
 def load_vehicles(path: str | Path):

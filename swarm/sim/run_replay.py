@@ -4,10 +4,10 @@ Two ways:
 
 * :func:`replay_run` re-runs the law on exactly what it consumed in flight (``law_inputs.csv``:
   law time, time step, positions and freeze mask at full precision; ``law.json``: gains and Q_i),
-  through the same :class:`~swarm.controller.FormationController`, and compares its commands with
+  through the same :class:`~swarm.core.controller.FormationController`, and compares its commands with
   the logged ones: they are identical, bit for bit, unless the law changed.
 * :class:`RecordingSource` yields the mocap frames as received (``mocap.csv``), a
-  :class:`~swarm.mocap.source.PoseSource` like a Motive export, for `swarm.replay.replay`.
+  :class:`~swarm.mocap.source.PoseSource` like a Motive export, for `swarm.sim.replay.replay`.
 """
 from __future__ import annotations
 
@@ -19,8 +19,8 @@ from typing import Iterator
 
 import numpy as np
 
-from swarm.config import ControlGains, Scenario, load_scenario
-from swarm.controller import FormationController
+from swarm.config.scenario import ControlGains, Scenario, load_scenario
+from swarm.core.controller import FormationController
 from swarm.errors import ConfigError
 from swarm.mocap.source import BodyPose, PoseFrame
 
