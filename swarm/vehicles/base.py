@@ -1,0 +1,209 @@
+"""The vehicle interface: the one seam between the flight logic and the vehicles (docs/architecture.md).
+
+`swarm/flight/` speaks only :class:`Fleet`; a backend (`swarm/vehicles/mavlink/`, the in-process fleet
+of `swarm/sim/fleet.py`, later cflib's CRTP) owns its protocol, its numbers and its frames.  State is
+stacked over the vehicles in agent order (index ``k``, the formation's), shaped ``(n, ...)``, updated
+by :meth:`Fleet.pump`; commands are verbs.  The boundary sentence: *protocol bytes, protocol numbers
+and protocol frames exist only behind this interface*; in front of it everything is world Z-up,
+metres, seconds, radians, and each vehicle's own frame is reached only through the matrices
+:meth:`Fleet.command_frames` returns.
+
+Frames.  Each vehicle flies in its own fixed frame (its estimator's; the paper's Q_i for a follower),
+a rotation of the world about the vertical by its *heading offset* ``h`` (measured from the
+vehicle's own yaw and its rigid body's world yaw by :meth:`Fleet.heading_offset`) composed with the
+backend's axis convention.  ``command_frames(h)`` gives ``M`` (n, 3, 3) with ``v_cmd = M v_world``
+(the frame setpoints are sent in); the law's local frame is ``Q = M^T`` (local -> world); for a
+MAVLink vehicle ``M`` is world Z-up -> LOCAL_NED, for a Crazyflie flying world setpoints the identity.
+``M[k, 2, 2]`` is +1 or -1: every backend's vertical axis is the world's, up or down.
+
+Time.  ``wall`` arguments and ``heard_t`` are the event loop's monotonic seconds (:class:`LoopTime`:
+``time.monotonic`` on real links, simulated seconds in process); the run clock is fed from the
+vehicles through ``on_time``.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Callable, Iterable, Protocol
+
+import numpy as np
+
+#: on_event(kind, vehicle name, text, extra): what the vehicle said (ack, statustext, mode change)
+EventSink = Callable[..., None]
+#: on_time(k, vehicle's time in seconds (its clock: unix or simulated), its boot time in s, wall arrival)
+TimeSink = Callable[[int, float, float, float], None]
+
+#: command verbs with an acknowledgement (:meth:`Fleet.command`)
+GUIDED, ARM, TAKEOFF = "guided", "arm", "takeoff"
+#: :meth:`Fleet.command_result`: accepted
+ACCEPTED = 0
+
+
+@dataclass(frozen=True)
+class FailsafeSettings:
+    """What the vehicles' own failsafes must be before takeoff (backends map them to their parameters).
+
+    gcs_timeout: s without the ground station after which a vehicle lands by itself;
+    setpoint_timeout: s after the last velocity setpoint after which a vehicle stops;
+    gcs_id: the ground station's identity on the link (MAVLink system id)."""
+
+    gcs_timeout: float
+    setpoint_timeout: float
+    gcs_id: int
+
+
+class LoopTime(Protocol):
+    """The event loop's time and its wait: real descriptors on real links, a simulation step in process."""
+
+    def monotonic(self) -> float:
+        """Seconds (``time.monotonic`` on real links; the simulation's seconds in process)."""
+        ...
+
+    def wait(self, timeout: float) -> tuple[list[int] | None, bool]:
+        """Block up to ``timeout`` s for input: (vehicles with data, None = ask all; mocap frame waiting)."""
+        ...
+
+    def mocap_waiting(self) -> bool:
+        """A mocap frame is waiting (no blocking)."""
+        ...
+
+
+class Fleet(ABC):
+    """Every vehicle of a run behind one object; see the module docstring for frames, units and time."""
+
+    #: backend name, recorded in the run ("mavlink", "inprocess", ...)
+    kind: str = "?"
+    #: the name of the link log in the run directory
+    log_name: str = "session.tlog"
+
+    def __init__(self, names: Iterable[str]):
+        self.names: tuple[str, ...] = tuple(names)
+        n = self.n = len(self.names)
+        # stacked state, in agent order (NaN: never reported)
+        self.heard_t = np.full(n, np.nan)  # loop time of the last liveness message (heartbeat)
+        self.armed = np.zeros(n, bool)
+        self.attitude = np.full((n, 3), np.nan)  # roll, pitch, yaw in the vehicle's own frame (rad)
+        self.voltage = np.full(n, np.nan)  # V
+        self.local_pos = np.full((n, 3), np.nan)  # its own position estimate, in its own frame (m)
+
+    # ------------------------------------------------------------------ I/O
+    @abstractmethod
+    def open(self, log, on_event: EventSink, on_time: TimeSink) -> None:
+        """Open every link (non-blocking; liveness shows in ``heard_t``); packets go to ``log``."""
+
+    @abstractmethod
+    def descriptors(self) -> dict[int, int]:
+        """File descriptor -> vehicle index, for the event loop's poll (links without one are polled always)."""
+
+    @abstractmethod
+    def pump(self, ks: Iterable[int] | None, wall: float) -> None:
+        """Read what arrived from vehicles ``ks`` (None: all) and update the stacked state. Never raises
+        on what the network sends."""
+
+    @abstractmethod
+    def keepalive(self) -> None:
+        """The ground station's liveness signal to every vehicle (MAVLink: the GCS heartbeat)."""
+
+    @abstractmethod
+    def request_telemetry(self) -> None:
+        """Ask each vehicle for the state this interface reports, and for the run clock's time source."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Close every link (commands are no longer possible)."""
+
+    @abstractmethod
+    def endpoint(self, k: int) -> str:
+        """Where vehicle ``k`` is reached, for messages."""
+
+    @abstractmethod
+    def mode_name(self, k: int) -> str | None:
+        """Vehicle ``k``'s flight mode as its firmware names it (None before it said)."""
+
+    @abstractmethod
+    def in_landing_mode(self, k: int) -> bool:
+        """Vehicle ``k`` reports it is landing (MAVLink: mode LAND)."""
+
+    @abstractmethod
+    def boot_time(self, k: int) -> float | None:
+        """Vehicle ``k``'s own time since boot (s) at its last report, None before."""
+
+    def stats(self, k: int) -> dict[str, int]:
+        """Counters of vehicle ``k``'s link (received, sent, dropped ...)."""
+        return {}
+
+    # ------------------------------------------------------------------ commands with an answer
+    @abstractmethod
+    def command(self, k: int, verb: str, *args: float) -> None:
+        """Send ``verb`` (GUIDED, ARM, TAKEOFF(height m)) to vehicle ``k``; its answer comes in
+        :meth:`command_result`."""
+
+    @abstractmethod
+    def command_result(self, k: int, verb: str) -> int | None:
+        """The answer to the last ``verb`` sent to ``k``: None (none yet), ACCEPTED, or the refusal code."""
+
+    # ------------------------------------------------------------------ commands without an answer
+    @abstractmethod
+    def land(self, k: int) -> None:
+        """Vehicle ``k`` lands by itself where it is (and disarms on touchdown)."""
+
+    @abstractmethod
+    def disarm(self, k: int, force: bool = False) -> None:
+        """Motors off; ``force`` even in flight."""
+
+    @abstractmethod
+    def estop(self, k: int) -> None:
+        """Emergency motor stop of vehicle ``k`` now (it falls)."""
+
+    # ------------------------------------------------------------------ the vehicles' own failsafes
+    @abstractmethod
+    def configure_failsafes(self, settings: FailsafeSettings, apply: bool) -> None:
+        """Start setting (``apply``) or only reading the vehicles' failsafe configuration."""
+
+    @abstractmethod
+    def failsafe_report(self, settings: FailsafeSettings) -> list[str] | None:
+        """None while answers are missing; then one line per vehicle setting that differs from ``settings``."""
+
+    # ------------------------------------------------------------------ frames
+    @abstractmethod
+    def heading_offset(self, k: int, quat_world: np.ndarray) -> float | None:
+        """h (rad) of vehicle ``k`` from its own reported yaw and its body's world quaternion [w, x, y, z];
+        None before it reported its attitude."""
+
+    @abstractmethod
+    def tilt_disagreement_deg(self, k: int, quat_world: np.ndarray, h: float) -> float:
+        """The larger of |roll| and |pitch| difference (deg) between ``k``'s report and its rigid body."""
+
+    @abstractmethod
+    def heading_disagreement_deg(self, quat_world: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """(n,) |heading difference| (deg) between each vehicle's report and its body through ``h``;
+        NaN where it has not reported."""
+
+    @abstractmethod
+    def command_frames(self, h: np.ndarray) -> np.ndarray:
+        """M (n, 3, 3): world -> the frame each vehicle's setpoints are sent in (``v_cmd = M v_world``)."""
+
+    # ------------------------------------------------------------------ setpoints (command frame)
+    @abstractmethod
+    def send_velocities(self, idx: np.ndarray, v_cmd: np.ndarray, yaw_hold: np.ndarray) -> None:
+        """Velocity setpoints (k, 3) m/s in the command frame to vehicles ``idx`` (k,), each holding its
+        own-frame yaw ``yaw_hold`` (rad): the formation's per-frame batch (keep it allocation-light)."""
+
+    @abstractmethod
+    def send_velocity(self, k: int, v_cmd: np.ndarray, yaw_hold: float) -> None:
+        """One velocity setpoint (3,) m/s in ``k``'s command frame, yaw held at ``yaw_hold``."""
+
+    @abstractmethod
+    def send_position(self, k: int, p_own: np.ndarray, yaw_hold: float) -> None:
+        """Hold ``p_own`` (3,), a position of ``k``'s own estimate frame (``local_pos``'s frame)."""
+
+    # ------------------------------------------------------------------ poses to the vehicles
+    @abstractmethod
+    def anchor(self, k: int, h: float, pos_world: np.ndarray) -> bool:
+        """Fix the frame poses are relayed to ``k`` in (heading ``h``, its estimate's origin from its
+        ``local_pos`` and its body's world position). False if ``k`` has no position estimate yet."""
+
+    @abstractmethod
+    def relay_pose(self, k: int, t: float, pos_world: np.ndarray, quat_world: np.ndarray, kind: str) -> None:
+        """Vehicle ``k``'s own mocap pose (world) as its external position fix, at run time ``t`` (s);
+        ``kind``: the message to use (backend-specific name, e.g. VISION_POSITION_ESTIMATE)."""
