@@ -5,11 +5,10 @@ Abort (land all); docs/daemon.md "Failsafes" lists what each one triggers.
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
-from swarm.vehicles.mavlink import ned
+from swarm.core.rotations import yaw_of_quat
 
 
 def brake_mask(lost: np.ndarray, sees: np.ndarray, steering: bool, observers: bool) -> np.ndarray:
@@ -38,9 +37,9 @@ def closest_pair(p: np.ndarray) -> tuple[int, int, float]:
     return i, j, float(np.sqrt(d2.flat[k]))
 
 
-def heading_disagreement_deg(yaw_ned: np.ndarray, quat_world: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """(n,) degrees between each vehicle's own NED yaw and its rigid body's world yaw, through its fixed
-    heading offset h (ned.py: yaw_ned = h + pi/2 - yaw_world); NaN where a yaw is unknown."""
-    q = quat_world
-    yaw_world = np.arctan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
-    return np.degrees(np.abs(ned.wrap(ned.wrap(yaw_ned + yaw_world - math.pi / 2) - h)))
+def heading_disagreement_deg(yaw_reported_world: np.ndarray, quat_world: np.ndarray) -> np.ndarray:
+    """(n,) degrees between each vehicle's own heading, as a world yaw (the fleet converts it through
+    its fixed heading offset: `Fleet.heading_world`), and its rigid body's world yaw; NaN where a yaw is
+    unknown."""
+    d = np.asarray(yaw_reported_world, float) - yaw_of_quat(np.asarray(quat_world, float))
+    return np.degrees(np.abs((d + np.pi) % (2 * np.pi) - np.pi))

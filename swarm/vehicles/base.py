@@ -128,6 +128,9 @@ class Fleet(ABC):
     def boot_time(self, k: int) -> float | None:
         """Vehicle ``k``'s own time since boot (s) at its last report, None before."""
 
+    def mute(self) -> None:
+        """Stop calling ``on_event`` / ``on_time`` (landing on the links alone after a fault)."""
+
     def stats(self, k: int) -> dict[str, int]:
         """Counters of vehicle ``k``'s link (received, sent, dropped ...)."""
         return {}
@@ -175,9 +178,9 @@ class Fleet(ABC):
         """The larger of |roll| and |pitch| difference (deg) between ``k``'s report and its rigid body."""
 
     @abstractmethod
-    def heading_disagreement_deg(self, quat_world: np.ndarray, h: np.ndarray) -> np.ndarray:
-        """(n,) |heading difference| (deg) between each vehicle's report and its body through ``h``;
-        NaN where it has not reported."""
+    def heading_world(self, h: np.ndarray) -> np.ndarray:
+        """(n,) each vehicle's own reported heading as a world yaw (rad) through its offsets ``h``; NaN
+        where it has not reported (the heading failsafe compares it with the rigid body's)."""
 
     @abstractmethod
     def command_frames(self, h: np.ndarray) -> np.ndarray:

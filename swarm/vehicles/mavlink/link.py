@@ -23,14 +23,9 @@ from pymavlink import mavutil  # noqa: E402
 
 mavlink = mavutil.mavlink
 
-COPTER_MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9,
-                "BRAKE": 17}
-MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
-FORCE_CODE = 21196
-#: type_mask for velocity + yaw (position, acceleration and yaw rate ignored)
-MASK_VELOCITY_YAW = 0b0000_1001_1100_0111
-#: type_mask for position + yaw
-MASK_POSITION_YAW = 0b0000_1001_1111_1000
+from swarm.vehicles.mavlink.ardupilot import (  # noqa: E402,F401 (re-exported)
+    COPTER_MODES, FORCE_CODE, MASK_POSITION_YAW, MASK_VELOCITY_YAW, MODE_NAMES)
+
 
 
 @dataclass

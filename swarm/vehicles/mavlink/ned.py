@@ -44,6 +44,11 @@ def heading_offset(yaw_ned: float, yaw_world: float) -> float:
     return float(wrap(yaw_ned + yaw_world - math.pi / 2))
 
 
+def yaw_world_of_ned(yaw_ned, h):
+    """World yaw(s) (rad) of NED yaw(s) through heading offset(s) h: yaw_world = h + pi/2 - yaw_ned."""
+    return wrap(np.asarray(h, float) + math.pi / 2 - np.asarray(yaw_ned, float))
+
+
 def yaw_world_of_quat(q: np.ndarray) -> float:
     """World yaw (rad, counter-clockwise from +x) of a body quaternion [w, x, y, z] (FLU body)."""
     w, x, y, z = (float(c) for c in q)

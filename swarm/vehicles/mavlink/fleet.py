@@ -1,0 +1,242 @@
+"""`MavlinkFleet`: ArduCopter-class vehicles over MAVLink 2 behind the :class:`~swarm.vehicles.base.Fleet`
+interface (one pymavlink link per vehicle, the batched setpoint packer, ArduCopter's tables).
+
+The MAVLink boundary of the ground station: message ids, modes, parameter names, type masks and the
+world Z-up <-> LOCAL_NED conversion (`ned.py`) are used here and in this package only.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from swarm.vehicles import base
+from swarm.vehicles.base import FailsafeSettings, Fleet
+from swarm.vehicles.mavlink import ned
+from swarm.vehicles.mavlink.ardupilot import LAND, MASK_VELOCITY_YAW, MODE_NAMES, failsafe_parameters
+from swarm.vehicles.mavlink.link import VehicleLink, mavlink
+from swarm.vehicles.mavlink.mavpack import SetpointSender
+
+#: telemetry rates the ground station asks each vehicle for (Hz; 0 = off). It reads attitude (heading
+#: check), local position (the brake's hold), landed state, battery; GPS, global position and VFR_HUD it
+#: never reads: at 100 vehicles they were a third of the ~3,700 messages per second it had to parse.
+TELEMETRY_HZ = ((mavlink.MAVLINK_MSG_ID_ATTITUDE, 10.0), (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10.0),
+                (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0), (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
+                (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 0.0), (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.0),
+                (mavlink.MAVLINK_MSG_ID_VFR_HUD, 0.0))
+#: SYSTEM_TIME (the run clock's source) at 10 Hz from the first few vehicles, 1 Hz from the rest
+CLOCK_SOURCES, CLOCK_HZ, CLOCK_HZ_REST = 3, 10.0, 1.0
+_VERB_COMMAND = {base.GUIDED: mavlink.MAV_CMD_DO_SET_MODE, base.ARM: mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                 base.TAKEOFF: mavlink.MAV_CMD_NAV_TAKEOFF}
+_RELAY_KINDS = ("VISION_POSITION_ESTIMATE", "ATT_POS_MOCAP")
+
+
+class MavlinkFleet(Fleet):
+    """The vehicles of a deployment's ``vehicles`` section (``endpoints``: name -> config with
+    ``mavlink``, ``sysid``, ``compid``, ``baud``), in the order of ``names``."""
+
+    kind = "mavlink"
+    log_name = "session.tlog"
+
+    def __init__(self, names: Iterable[str], endpoints: Mapping[str, Any], *, gcs_sysid: int, gcs_compid: int = 190,
+                 signing_key: bytes | None = None):
+        super().__init__(names)
+        self._cfg = [endpoints[a] for a in self.names]
+        self._gcs = (int(gcs_sysid), int(gcs_compid))
+        self._key = signing_key
+        self.links: list[VehicleLink] = []
+        self._sender: SetpointSender | None = None
+        self._boot_ms = np.zeros(self.n, np.int64)
+        self._relay: list[tuple[np.ndarray, np.ndarray, float] | None] = [None] * self.n  # (M, origin, h)
+        self._last_mode: list[tuple[int, bool] | None] = [None] * self.n
+        self._on_event: base.EventSink | None = None
+        self._on_time: base.TimeSink | None = None
+        self._want: dict[str, float] = {}
+
+    @staticmethod
+    def warm_up() -> None:
+        """Compile (or load from numba's cache) the packer's kernels before any link is open."""
+        SetpointSender([])
+
+    # ------------------------------------------------------------------ I/O
+    def open(self, log, on_event: base.EventSink | None, on_time: base.TimeSink | None) -> None:
+        self._on_event, self._on_time = on_event, on_time
+        for k, (a, vc) in enumerate(zip(self.names, self._cfg)):
+            self.links.append(VehicleLink(a, vc.mavlink, vc.sysid, vc.compid, gcs_sysid=self._gcs[0],
+                                          gcs_compid=self._gcs[1], baud=vc.baud, signing_key=self._key, tlog=log,
+                                          on_message=self._on_message))
+        self._sender = SetpointSender(self.links)
+
+    def mute(self) -> None:
+        """Stop calling back into the ground station (the links still track state)."""
+        self._on_event = self._on_time = None
+
+    def descriptors(self) -> dict[int, int]:
+        return {fd: k for k, link in enumerate(self.links) if (fd := link.fileno()) is not None}
+
+    def pump(self, ks: Iterable[int] | None, wall: float) -> None:
+        links = self.links
+        for k in (range(self.n) if ks is None else ks):
+            link = links[k]
+            link.poll(wall)
+            s = link.state
+            self.heard_t[k] = math.nan if s.heartbeat_t is None else s.heartbeat_t
+            self.armed[k] = s.armed
+            if s.attitude is not None:
+                self.attitude[k] = s.attitude
+            if s.voltage is not None:
+                self.voltage[k] = s.voltage
+            if s.local_pos is not None:
+                self.local_pos[k] = s.local_pos
+            self._boot_ms[k] = s.time_boot_ms or 0
+
+    def _on_message(self, link: VehicleLink, msg) -> None:
+        kind = msg.get_type()
+        ev = self._on_event
+        if kind == "SYSTEM_TIME":
+            if self._on_time is not None:
+                self._on_time(self.names.index(link.name), msg.time_unix_usec * 1e-6, msg.time_boot_ms * 1e-3,
+                              time.monotonic())
+        elif kind == "COMMAND_ACK":
+            if ev is not None:
+                ev("ack", link.name, "", command=int(msg.command), result=int(msg.result))
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
+            if ev is not None:
+                ev("statustext", link.name, text.rstrip(chr(0)))
+        elif kind == "HEARTBEAT" and msg.get_srcSystem() == link.sysid:
+            k = self.names.index(link.name)
+            prev = self._last_mode[k]
+            mode = (int(msg.custom_mode), bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED))
+            if prev is not None and prev != mode and ev is not None:
+                ev("vehicle", link.name, f"mode {MODE_NAMES.get(mode[0], mode[0])}, "
+                                         f"{'armed' if mode[1] else 'disarmed'}")
+            self._last_mode[k] = mode
+
+    def keepalive(self) -> None:
+        for link in self.links:
+            link.heartbeat()
+
+    def request_telemetry(self) -> None:
+        for k, link in enumerate(self.links):
+            clock_hz = CLOCK_HZ if k < CLOCK_SOURCES else CLOCK_HZ_REST
+            for msg_id, hz in TELEMETRY_HZ + ((mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, clock_hz),):
+                link.set_interval(msg_id, hz)
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+    def endpoint(self, k: int) -> str:
+        return self._cfg[k].mavlink
+
+    def mode_name(self, k: int) -> str | None:
+        m = self.links[k].state.mode if self.links else None
+        return None if m is None else str(MODE_NAMES.get(m, m))
+
+    def in_landing_mode(self, k: int) -> bool:
+        return self.links[k].state.mode == LAND
+
+    def boot_time(self, k: int) -> float | None:
+        ms = self.links[k].state.time_boot_ms
+        return None if ms is None else ms * 1e-3
+
+    def stats(self, k: int) -> dict[str, int]:
+        return dict(self.links[k].stats)
+
+    # ------------------------------------------------------------------ commands
+    def command(self, k: int, verb: str, *args: float) -> None:
+        link = self.links[k]
+        if verb == base.GUIDED:
+            link.set_mode("GUIDED")
+        elif verb == base.ARM:
+            link.arm()
+        elif verb == base.TAKEOFF:
+            link.takeoff(float(args[0]))
+        else:
+            raise ValueError(f"unknown command verb {verb!r}")
+
+    def command_result(self, k: int, verb: str) -> int | None:
+        ack = self.links[k].state.acks.get(_VERB_COMMAND[verb])
+        return None if ack is None else ack[0]
+
+    def land(self, k: int) -> None:
+        self.links[k].set_mode("LAND")
+
+    def disarm(self, k: int, force: bool = False) -> None:
+        self.links[k].disarm(force=force)
+
+    def estop(self, k: int) -> None:
+        """Force disarm (21196) and MAV_CMD_DO_FLIGHTTERMINATION: ArduCopter stops the motors in flight."""
+        self.links[k].disarm(force=True)
+        self.links[k].command(mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 1)
+
+    # ------------------------------------------------------------------ failsafes
+    def configure_failsafes(self, settings: FailsafeSettings, apply: bool) -> None:
+        self._want = failsafe_parameters(settings.gcs_timeout, settings.setpoint_timeout, settings.gcs_id)
+        for link in self.links:
+            for name, value in self._want.items():
+                if apply:
+                    link.param_set(name, value)
+                else:
+                    link.param_request(name)
+
+    def failsafe_report(self, settings: FailsafeSettings) -> list[str] | None:
+        want = failsafe_parameters(settings.gcs_timeout, settings.setpoint_timeout, settings.gcs_id)
+        if not all(name in link.state.params for link in self.links for name in want):
+            return None
+        return [f"vehicle {link.name}: {n} = {link.state.params[n]:g} (need {x:g})" for link in self.links
+                for n, x in want.items() if abs(link.state.params[n] - x) > 1e-3]
+
+    # ------------------------------------------------------------------ frames
+    def heading_offset(self, k: int, quat_world: np.ndarray) -> float | None:
+        yaw = self.attitude[k, 2]
+        if not math.isfinite(yaw):
+            return None
+        return ned.heading_offset(float(yaw), ned.yaw_world_of_quat(quat_world))
+
+    def tilt_disagreement_deg(self, k: int, quat_world: np.ndarray, h: float) -> float:
+        _, (roll_m, pitch_m, _) = ned.attitude_ned(quat_world, h)
+        roll, pitch = self.attitude[k, 0], self.attitude[k, 1]
+        return math.degrees(max(abs(roll_m - roll), abs(pitch_m - pitch)))
+
+    def heading_world(self, h: np.ndarray) -> np.ndarray:
+        """(n,) each vehicle's reported heading as a world yaw through its offset h (NaN: not reported)."""
+        return ned.yaw_world_of_ned(self.attitude[:, 2], h)
+
+    def command_frames(self, h: np.ndarray) -> np.ndarray:
+        return np.stack([ned.world_to_ned(float(x)) for x in np.asarray(h, float).reshape(-1)])
+
+    # ------------------------------------------------------------------ setpoints
+    def send_velocities(self, idx: np.ndarray, v_cmd: np.ndarray, yaw_hold: np.ndarray) -> None:
+        self._sender.send(idx, self._boot_ms[idx], MASK_VELOCITY_YAW, 0.0, v_cmd, yaw_hold)
+
+    def send_velocity(self, k: int, v_cmd: np.ndarray, yaw_hold: float) -> None:
+        self.links[k].velocity_ned(int(self._boot_ms[k]), v_cmd, yaw_hold)
+
+    def send_position(self, k: int, p_own: np.ndarray, yaw_hold: float) -> None:
+        self.links[k].position_ned(int(self._boot_ms[k]), p_own, yaw_hold)
+
+    # ------------------------------------------------------------------ poses to the vehicles
+    def anchor(self, k: int, h: float, pos_world: np.ndarray) -> bool:
+        lp = self.links[k].state.local_pos
+        if lp is None:
+            return False
+        M = ned.world_to_ned(h)
+        self._relay[k] = (M, pos_world - M.T @ np.asarray(lp), h)
+        return True
+
+    def relay_pose(self, k: int, t: float, pos_world: np.ndarray, quat_world: np.ndarray, kind: str) -> None:
+        r = self._relay[k]
+        if r is None:
+            return
+        M, origin, h = r
+        usec = int(max(t, 0.0) * 1e6)
+        p_ned = M @ (pos_world - origin)
+        q_ned, rpy = ned.attitude_ned(quat_world, h)
+        if kind == "ATT_POS_MOCAP":
+            self.links[k].att_pos_mocap(usec, q_ned, p_ned)
+        else:
+            self.links[k].vision_position(usec, p_ned, rpy)
