@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 
-from swarm.config.scenario import _SECTIONS, Ctx, _load_yaml, load_scenario, parse_control, parse_formation
+from swarm.config.scenario import SECTIONS, Ctx, load_scenario, load_yaml, parse_control, parse_formation
 from swarm.errors import ConfigError
 from swarm.core.formation import rigidity_report
 
@@ -28,7 +28,7 @@ def problems_of(path: str) -> list[str]:
         first = str(e)
     found = [first]
     try:
-        raw = _load_yaml(__import__("pathlib").Path(path))
+        raw = load_yaml(__import__("pathlib").Path(path))
     except ConfigError:
         return found
     if not isinstance(raw, dict):
@@ -40,7 +40,7 @@ def problems_of(path: str) -> list[str]:
         checks.append(lambda: parse_formation(ctx, top["formation"]))
     if "control" in top:
         checks.append(lambda: parse_control(ctx, top["control"]))
-    for key, parser in _SECTIONS.items():
+    for key, parser in SECTIONS.items():
         if key in top:
             checks.append(lambda key=key, parser=parser: parser(top[key], ctx, top))
     for check in checks:

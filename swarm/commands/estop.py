@@ -17,7 +17,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from swarm.config.deployment import load_vehicles
+    from swarm.config.load import load_vehicles
     from swarm.vehicles.mavlink.link import VehicleLink, mavlink
 
     vehicles, key, gcs = load_vehicles(args.config)

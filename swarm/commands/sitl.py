@@ -50,7 +50,7 @@ def run(args) -> int:
     from dataclasses import replace
 
     from sitl.runner import SitlSwarm
-    from swarm.config.deployment import load_sitl_spec
+    from swarm.config.load import load_sitl_spec
 
     if not args.speed > 0:
         raise UserError(f"--speed must be > 0, got {args.speed}")

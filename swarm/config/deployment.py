@@ -4,8 +4,8 @@
 pymavlink syntax, mocap rigid body, rigid-body -> vehicle-body rotation); `sitl` describes the
 simulated swarm that `swarm sitl` runs behind those endpoints; `signing` names where the MAVLink 2
 secret key comes from (an environment variable or a file; the key itself is never in the file).
-:func:`load_sitl_spec` turns a file into the `sitl.spec.SitlSpec` the SITL runs (a file for
-`swarm sitl` needs `vehicles`; `formation` and `control` are optional there).
+:func:`swarm.config.load.load_sitl_spec` turns a file into the `sitl.spec.SitlSpec` the SITL runs
+(a file for `swarm sitl` needs `vehicles`; `formation` and `control` are optional there).
 """
 from __future__ import annotations
 
@@ -18,9 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm.config.scenario import (
-    Ctx, _load_yaml, agent_id, as_float, as_vector, check_keys, load_scenario, positive, register_section,
-)
+from swarm.config.schema import Ctx, agent_id, as_float, as_vector, check_keys, int_in, positive
 from swarm.errors import ConfigError
 
 ENDPOINT_RE = re.compile(r"^(udpout|udpin|udp|tcp|tcpin):([A-Za-z0-9_.\-]+):(\d{1,5})$")
@@ -88,12 +86,6 @@ def _formation_ids(top: dict[str, Any]) -> list[str] | None:
     return None
 
 
-def _int_in(ctx: Ctx, where: str, v: Any, lo: int, hi: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-        raise ctx.fail(where, f"expected an integer in {lo}..{hi}, got {v!r}")
-    return int(v)
-
-
 def parse_endpoint(ctx: Ctx, where: str, v: Any) -> str:
     if not isinstance(v, str) or not v.strip():
         raise ctx.fail(where, f"expected a MAVLink endpoint like udpout:127.0.0.1:14560, got {v!r}")
@@ -122,12 +114,12 @@ def parse_vehicles(obj: Any, ctx: Ctx, top: dict[str, Any]) -> dict[str, Vehicle
         if ids is not None and a not in ids:
             raise ctx.fail(w, f"unknown agent {a} (agents: {', '.join(ids)})")
         d = check_keys(ctx, w, v, {"sysid", "mavlink", "rigid_body"}, {"compid", "baud", "body_rotation", "heading_offset_deg"})
-        sysid = _int_in(ctx, f"{w}.sysid", d["sysid"], 1, 254)
-        compid = _int_in(ctx, f"{w}.compid", d.get("compid", 1), 1, 255)
+        sysid = int_in(ctx, f"{w}.sysid", d["sysid"], 1, 254)
+        compid = int_in(ctx, f"{w}.compid", d.get("compid", 1), 1, 255)
         ep = parse_endpoint(ctx, f"{w}.mavlink", d["mavlink"])
         baud = None
         if "baud" in d:
-            baud = _int_in(ctx, f"{w}.baud", d["baud"], 1200, 12_000_000)
+            baud = int_in(ctx, f"{w}.baud", d["baud"], 1200, 12_000_000)
         rb = d["rigid_body"]
         if not isinstance(rb, (str, int)) or not str(rb).strip():
             raise ctx.fail(f"{w}.rigid_body", f"expected a rigid body name, got {rb!r}")
@@ -228,7 +220,7 @@ def _parse_wind(ctx: Ctx, obj: Any, ids: list[str]):
     if "per_vehicle" in d:
         kw["per_vehicle"] = _bool(ctx, "sitl.wind.per_vehicle", d["per_vehicle"])
     if "seed" in d:
-        kw["seed"] = _int_in(ctx, "sitl.wind.seed", d["seed"], 0, 2**31 - 1)
+        kw["seed"] = int_in(ctx, "sitl.wind.seed", d["seed"], 0, 2**31 - 1)
     gusts = []
     for k, g in enumerate(d.get("gusts", []) or []):
         w = f"sitl.wind.gusts[{k}]"
@@ -267,7 +259,7 @@ def _parse_natnet(ctx: Ctx, obj: Any, bodies: list[str]):
         kw["rate_hz"] = r
     for k in ("command_port", "data_port"):
         if k in d:
-            kw[k] = _int_in(ctx, f"sitl.natnet.{k}", d[k], 1, 65535)
+            kw[k] = int_in(ctx, f"sitl.natnet.{k}", d[k], 1, 65535)
     if "host" in d:
         kw["host"] = str(d["host"])
     if "up_axis" in d:
@@ -378,7 +370,7 @@ def build_sitl_spec(ctx: Ctx, obj: Any, vehicles: dict[str, VehicleLink], top: d
         return math.radians(as_float(ctx, where, x))
 
     yaw0 = _per_agent(ctx, "sitl.start_yaw_deg", d.get("start_yaw_deg", 0.0), ids, deg, 0.0)
-    seed = _int_in(ctx, "sitl.seed", d.get("seed", 0), 0, 2**31 - 1)
+    seed = int_in(ctx, "sitl.seed", d.get("seed", 0), 0, 2**31 - 1)
     ho = d.get("heading_offset_deg", {a: vehicles[a].heading_offset_deg for a in ids})
     if ho == "random":
         rng = np.random.default_rng([seed, 3])
@@ -488,55 +480,3 @@ def build_sitl_spec(ctx: Ctx, obj: Any, vehicles: dict[str, VehicleLink], top: d
         for a in ids
     )
     return SitlSpec(vehicles=specs, seed=seed, signing_key=signing_key, **kw)
-
-
-def load_sitl_spec(path: str | Path, port_base: int | None = None, with_signing: bool = True):
-    """Read a file's `vehicles` + `sitl` (+ `signing`) into a `SitlSpec`. If the file has a `formation`,
-    the whole file is validated as a scenario first."""
-    path = Path(path)
-    ctx = Ctx(path)
-    raw = _load_yaml(path)
-    if not isinstance(raw, dict):
-        raise ctx.fail("top level", "expected a mapping")
-    top = {str(k): v for k, v in raw.items()}
-    if "formation" in top:
-        load_scenario(path)
-    if "vehicles" not in top:
-        raise ctx.fail("top level", "missing key(s) vehicles (the SITL needs one entry per vehicle)")
-    vehicles = parse_vehicles(top["vehicles"], ctx, top)
-    key = None
-    if with_signing and "signing" in top:
-        key = parse_signing(top["signing"], ctx, top).key()
-    spec = build_sitl_spec(ctx, top.get("sitl"), vehicles, top, signing_key=key)
-    if spec.truth_path and not Path(spec.truth_path).is_absolute():
-        from dataclasses import replace
-
-        spec = replace(spec, truth_path=str(Path(spec.truth_path)))
-    if port_base is not None:
-        spec = spec.with_port_base(port_base)
-    return spec
-
-
-register_section("vehicles", parse_vehicles)
-register_section("sitl", parse_sitl)
-register_section("signing", parse_signing)
-
-# The daemon sections (flight, limits, relay_mocap) register themselves too.
-from swarm.config import flight as _flight_config  # noqa: E402,F401
-
-
-def load_vehicles(path: str | Path):
-    """`vehicles` (+ the signing key and the ground station's sysid) of any config file, for tools
-    such as `swarm estop` that must work without the rest of a deployment being valid."""
-    path = Path(path)
-    ctx = Ctx(path)
-    raw = _load_yaml(path)
-    if not isinstance(raw, dict) or "vehicles" not in raw:
-        raise ctx.fail("top level", "missing key(s) vehicles")
-    top = {str(k): v for k, v in raw.items()}
-    vehicles = parse_vehicles(top["vehicles"], ctx, top)
-    key = parse_signing(top["signing"], ctx, top).key() if "signing" in top else None
-    gcs = 255
-    if isinstance(top.get("flight"), dict) and "gcs_sysid" in top["flight"]:
-        gcs = _int_in(ctx, "flight.gcs_sysid", top["flight"]["gcs_sysid"], 1, 255)
-    return vehicles, key, gcs

@@ -1,6 +1,6 @@
 """Deployment sections the daemon reads: `flight`, `limits`, `relay_mocap` (docs/config.md).
 
-Together with `vehicles`, `mocap`, `signing` (swarm/deployment.py, swarm/config.py) and the
+Together with `vehicles`, `mocap`, `signing` (swarm/config/deployment.py, swarm/config/mocap.py) and the
 scenario's `formation`, `control`, `leaders_motion`, they make a deployment file for `swarm run`.
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm.config.scenario import Ctx, agent_id, as_float, as_vector, check_keys, positive, register_section
+from swarm.config.schema import Ctx, agent_id, as_float, as_vector, check_keys, positive
 
 
 @dataclass(frozen=True)
@@ -164,8 +164,3 @@ def parse_relay(obj: Any, ctx: Ctx, top: dict[str, Any]) -> RelayMocap:
     if not isinstance(en, bool):
         raise ctx.fail("relay_mocap.enabled", f"true or false, got {en!r}")
     return RelayMocap(en, msg, rate)
-
-
-register_section("flight", parse_flight)
-register_section("limits", parse_limits)
-register_section("relay_mocap", parse_relay)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.config.scenario import ControlGains
+from swarm.config.formation import ControlGains
 from swarm.core.formation import Formation
 from swarm.core.law import FtissLaw
 from swarm.core.sensing import VirtualSensor

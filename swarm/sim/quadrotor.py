@@ -35,7 +35,8 @@ import time
 
 import numpy as np
 
-from swarm.config.scenario import Scenario, sitl_params
+from swarm.config.scenario import Scenario
+from swarm.config.simulation import sitl_params
 from swarm.core.controller import FormationController
 from swarm.core.formation import f_of_positions
 from swarm.sim.kinematic import SimResult

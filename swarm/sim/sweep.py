@@ -27,17 +27,10 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from swarm.config.scenario import (
-    MODELS,
-    Ctx,
-    Scenario,
-    _load_yaml,
-    check_keys,
-    parse_control,
-    parse_formation,
-    parse_leaders_motion,
-    parse_simulation,
-)
+from swarm.config.formation import parse_control, parse_formation, parse_leaders_motion
+from swarm.config.scenario import Scenario, load_scenario
+from swarm.config.schema import Ctx, check_keys, load_yaml
+from swarm.config.simulation import MODELS, parse_simulation
 from swarm.errors import ConfigError, GeometryFault, UserError
 
 #: Axes a sweep may vary, with their kind.
@@ -197,7 +190,7 @@ def load_sweep(path: str | Path) -> Sweep:
     """Read and validate a sweep file and expand it into its runs (ConfigError on any problem)."""
     path = Path(path)
     ctx = Ctx(path)
-    raw = _load_yaml(path)
+    raw = load_yaml(path)
     if raw is None:
         raise ctx.fail("top level", "the file is empty")
     top = check_keys(
@@ -215,8 +208,6 @@ def load_sweep(path: str | Path) -> Sweep:
     base_path = (path.parent / top["base"]).resolve()
     if not base_path.is_file():
         raise ctx.fail("base", f"no such scenario file {base_path}")
-    from swarm.config.scenario import load_scenario
-
     base = load_scenario(base_path, require_simulation=True)
     dim = base.formation.dimension
     base_raw = base.raw

@@ -84,7 +84,7 @@ def test_signing_the_signed_daemon_flies_and_unsigned_or_wrongly_signed_commands
     from dataclasses import replace
 
     from sitl.runner import SitlSwarm
-    from swarm.config.deployment import load_sitl_spec
+    from swarm.config.load import load_sitl_spec
 
     monkeypatch.setenv("FTISS_SIGNING_KEY", "correct horse battery staple")
     f = prepare(tmp_path, TRI, {"flight": {"duration": 20.0, "hover_time": 1.0},

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.config.deployment import load_sitl_spec
+from swarm.config.load import load_sitl_spec
 from swarm.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
