@@ -1,10 +1,9 @@
 """`swarm estop CONFIG`: emergency motor stop of every vehicle of a config, from any terminal,
-independent of a running daemon: force-disarm (COMPONENT_ARM_DISARM with 21196) and flight
-termination, repeated until each vehicle reports disarmed (or 3 s pass)."""
+independent of a running daemon: the fleet's motor stop (MAVLink: force-disarm with 21196 and flight
+termination), repeated until each vehicle reports disarmed (or --timeout passes). The same stop as
+the daemon's second Ctrl-C (swarm.flight.landing.stop_motors)."""
 
 from __future__ import annotations
-
-import time
 
 NAME = "estop"
 ORDER = 70
@@ -17,32 +16,18 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from swarm.config.load import load_vehicles
-    from swarm.vehicles.mavlink.link import VehicleLink, mavlink
+    from swarm.config.deployment import load_vehicles
+    from swarm.flight.landing import stop_motors
+    from swarm.vehicles import make_fleet
 
     vehicles, key, gcs = load_vehicles(args.config)
-    links = [VehicleLink(a, v.mavlink, v.sysid, v.compid, gcs_sysid=gcs, gcs_compid=191, baud=v.baud, signing_key=key)
-             for a, v in vehicles.items()]
-    confirmed: set[str] = set()
-    deadline = time.monotonic() + args.timeout
-    sent_at = 0.0
-    first = time.monotonic()
-    while time.monotonic() < deadline and len(confirmed) < len(links):
-        if time.monotonic() - sent_at > 0.1:
-            for link in links:
-                if link.name not in confirmed:
-                    link.heartbeat()
-                    link.disarm(force=True)
-                    link.command(mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 1)
-            sent_at = time.monotonic()
-        time.sleep(0.01)
-        for link in links:
-            link.poll()
-            s = link.state
-            if s.heartbeat_t is not None and s.heartbeat_t > first and not s.armed:
-                confirmed.add(link.name)
-    for link in links:
-        state = "stopped (reports disarmed)" if link.name in confirmed else "NOT CONFIRMED (no disarmed heartbeat)"
-        print(f"vehicle {link.name} (sysid {link.sysid}, {link.endpoint}): {state}")
-        link.close()
-    return 0 if len(confirmed) == len(links) else 1
+    fleet = make_fleet(list(vehicles), vehicles, gcs_sysid=gcs, gcs_compid=191, signing_key=key)
+    fleet.open(None, None, None)
+    try:
+        todo = set(stop_motors(fleet, range(fleet.n), args.timeout))
+        for k, a in enumerate(fleet.names):
+            state = "NOT CONFIRMED (no disarmed heartbeat)" if k in todo else "stopped (reports disarmed)"
+            print(f"vehicle {a} ({fleet.endpoint(k)}): {state}")
+    finally:
+        fleet.close()
+    return 0 if not todo else 1

@@ -30,13 +30,14 @@ _G9 = "{:.9g}".format
 
 
 class RunRecorder:
-    def __init__(self, out: Path, ids: tuple[str, ...], followers: list[int], edge_labels: list[str]):
+    def __init__(self, out: Path, ids: tuple[str, ...], followers: list[int], edge_labels: list[str], *,
+                 log_name: str = "session.tlog"):
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.ids = ids
         self.followers = followers
         self.edge_labels = edge_labels
-        self.tlog = TlogWriter(self.out / "session.tlog")
+        self.tlog = TlogWriter(self.out / log_name)  # the fleet's link log (MAVLink: session.tlog)
         self._events = open(self.out / "events.jsonl", "a", buffering=1)
         self._mocap_f = open(self.out / "mocap.csv", "w", newline="")
         self._mocap = csv.writer(self._mocap_f)

@@ -5,10 +5,23 @@ Abort (land all); docs/daemon.md "Failsafes" lists what each one triggers.
 """
 from __future__ import annotations
 
+import math
+
 
 import numpy as np
 
 from swarm.core.rotations import yaw_of_quat
+
+
+def wrap_angle(a):
+    """Angle(s) (rad) wrapped to [-pi, pi)."""
+    return (np.asarray(a, dtype=float) + np.pi) % (2 * np.pi) - np.pi
+
+
+def circular_mean(angles) -> float:
+    """The mean direction (rad) of angles."""
+    a = np.asarray(angles, dtype=float)
+    return float(math.atan2(np.sin(a).mean(), np.cos(a).mean()))
 
 
 def brake_mask(lost: np.ndarray, sees: np.ndarray, steering: bool, observers: bool) -> np.ndarray:
@@ -42,4 +55,4 @@ def heading_disagreement_deg(yaw_reported_world: np.ndarray, quat_world: np.ndar
     its fixed heading offset: `Fleet.heading_world`), and its rigid body's world yaw; NaN where a yaw is
     unknown."""
     d = np.asarray(yaw_reported_world, float) - yaw_of_quat(np.asarray(quat_world, float))
-    return np.degrees(np.abs((d + np.pi) % (2 * np.pi) - np.pi))
+    return np.degrees(np.abs(wrap_angle(d)))

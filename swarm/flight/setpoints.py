@@ -1,11 +1,11 @@
 """The formation step's vehicle commands, for the whole swarm in one compiled call.
 
 From the law's commands (each follower's own frame, eq. 18) and the mocap poses to the velocity
-setpoint of every vehicle in its own LOCAL_NED frame:
+setpoint of every vehicle in its command frame (`Fleet.command_frames`: LOCAL_NED on MAVLink):
 
 * followers: the law's command u_i is already in the follower's frame Q_i = M_i^T; a 2D formation's
   law is planar, so its vertical component is replaced by a separate altitude loop
-  (v_z,ned = -k_alt (h - z)), then v_world = M_i^T cmd;
+  (v_z = k_alt (h - z) along the frame's vertical axis: -k_alt (h - z) in NED), then v_world = M_i^T cmd;
 * leaders: PI tracking of their planned trajectory on mocap, v = v* + g e + g^2/2 * I (section 4's
   common velocity v* as feed-forward), with the integral I held (no windup) while the command would
   be clipped, while the error is large, or while the vehicle brakes;
@@ -97,7 +97,8 @@ def formation_setpoints(u, pos, followers, leaders, Ms, planar, alt, alt_gain, l
         k = followers[r]
         cmd[0] = u[r, 0]
         cmd[1] = u[r, 1]
-        cmd[2] = -alt_gain * (alt - pos[k, 2]) if planar else u[r, 2]
+        # the altitude loop along the command frame's vertical axis (M[2, 2] = -1 for NED, +1 for Z-up)
+        cmd[2] = Ms[k, 2, 2] * (alt_gain * (alt - pos[k, 2])) if planar else u[r, 2]
         for i in range(3):  # M^T cmd
             vw[i] = Ms[k, 0, i] * cmd[0] + Ms[k, 1, i] * cmd[1] + Ms[k, 2, i] * cmd[2]
         _clip_world(vw, vmax_h, vmax_v)

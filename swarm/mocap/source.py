@@ -18,7 +18,7 @@ stacked frame it is three fancy-indexing operations with a cached index.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterator, Protocol, Sequence
+from typing import Iterator, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
@@ -204,5 +204,21 @@ class PoseSource(Protocol):
     """Anything that yields pose frames in time order; `close()` releases sockets/files."""
 
     def __iter__(self) -> Iterator[PoseFrame]: ...
+
+    def close(self) -> None: ...
+
+
+@runtime_checkable
+class LivePoseSource(Protocol):
+    """A live source in the daemon's event loop (swarm/mocap/registry.py opens one by ``mocap.type``):
+    ``fileno()`` readable when a frame may be waiting (None: poll anyway), ``poll()`` every frame waiting,
+    oldest first, without blocking (each stamped ``received`` in ``time.perf_counter`` at its arrival),
+    ``maintain()`` once a second (keep-alives, reconnects), ``close()``."""
+
+    def fileno(self) -> int | None: ...
+
+    def poll(self) -> list[PoseFrame]: ...
+
+    def maintain(self) -> None: ...
 
     def close(self) -> None: ...

@@ -87,6 +87,9 @@ class Fleet(ABC):
         self.local_pos = np.full((n, 3), np.nan)  # its own position estimate, in its own frame (m)
 
     # ------------------------------------------------------------------ I/O
+    def warm_up(self) -> None:
+        """Compile the backend's kernels before any link is open (a pause later would starve the links)."""
+
     @abstractmethod
     def open(self, log, on_event: EventSink, on_time: TimeSink) -> None:
         """Open every link (non-blocking; liveness shows in ``heard_t``); packets go to ``log``."""

@@ -5,13 +5,14 @@ limits.heading_warn, once per 5 s, and lands all beyond limits.heading_limit; a 
 is not judged."""
 import json
 import math
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from swarm.config.scenario import load_scenario
-from swarm.flight.daemon import Abort, FlightDaemon, Vehicle
+from swarm.flight.daemon import Abort, FlightDaemon
+from swarm.flight.failsafes import HeadingDisagreement
+from swarm.flight.phases import Phase
 from swarm.core.rotations import quat_from_axis_angle
 from tests.daemon.daemon_helpers import deployment
 
@@ -19,20 +20,19 @@ from tests.daemon.daemon_helpers import deployment
 def _daemon(tmp_path):
     d = FlightDaemon(load_scenario(deployment(tmp_path, "experiment_triangle_2d")), tmp_path / "run", status=False)
     rng = np.random.default_rng(2)
-    d.phase = "formation"
+    d.phase = Phase.FORMATION
     yaw_world = rng.uniform(-math.pi, math.pi, d.f.n)
     d.quat = np.array([quat_from_axis_angle([0, 0, 1], y) for y in yaw_world])
     d.seen[:] = 10.0
-    for k, a in enumerate(d.f.ids):
-        h = float(rng.uniform(-math.pi, math.pi))
-        state = SimpleNamespace(attitude=(0.0, 0.0, float(h + math.pi / 2 - yaw_world[k])))
-        d.vehicles.append(Vehicle(k, a, SimpleNamespace(state=state), f"cf{a}", False, h=h))
+    for k, v in enumerate(d.vehicles):  # the MAVLink fleet's reported attitudes, set by hand (no links)
+        v.h = float(rng.uniform(-math.pi, math.pi))
+        d.fleet.attitude[k] = (0.0, 0.0, float(v.h + math.pi / 2 - yaw_world[k]))
     return d
 
 
 def _check(d, now):
     d.seen[d.seen > 1.0] = now  # every body seen this frame, except those marked lost (seen = 0)
-    d._check_headings(now)
+    HeadingDisagreement()(d, now)
 
 
 def _warnings(d):
@@ -40,9 +40,8 @@ def _warnings(d):
     return [e for e in map(json.loads, lines) if e["kind"] == "warning"]
 
 
-def _drift(v, deg):
-    r, p, y = v.link.state.attitude
-    v.link.state.attitude = (r, p, y + math.radians(deg))
+def _drift(d, v, deg):
+    d.fleet.attitude[v.k, 2] += math.radians(deg)
 
 
 def test_heading_drift_warns_then_lands(tmp_path):
@@ -51,7 +50,7 @@ def test_heading_drift_warns_then_lands(tmp_path):
     _check(d, 10.0)  # agreeing (any offsets, any yaws): nothing
     assert _warnings(d) == []
     v = d.vehicles[1]
-    _drift(v, 0.5 * (lim.heading_warn + lim.heading_limit))
+    _drift(d, v, 0.5 * (lim.heading_warn + lim.heading_limit))
     _check(d, 10.1)
     w = _warnings(d)
     assert len(w) == 1 and f"vehicle {v.agent}" in w[0]["text"]
@@ -61,7 +60,7 @@ def test_heading_drift_warns_then_lands(tmp_path):
     _check(d, 15.2)
     assert len(_warnings(d)) == 2
     d.seen[v.k] = 0.0  # its mocap lost: its heading is not judged
-    _drift(v, 2 * lim.heading_limit)
+    _drift(d, v, 2 * lim.heading_limit)
     _check(d, 15.3)
     d.seen[v.k] = 15.3
     with pytest.raises(Abort, match=f"vehicle {v.agent}: heading disagrees with its rigid body by"):
@@ -71,10 +70,10 @@ def test_heading_drift_warns_then_lands(tmp_path):
 def test_drift_the_other_way_and_across_pi(tmp_path):
     d = _daemon(tmp_path)
     v = d.vehicles[2]
-    _drift(v, -(d.lim.heading_limit + 1.0) + 360.0)  # wraps: -26 deg of disagreement
+    _drift(d, v, -(d.lim.heading_limit + 1.0) + 360.0)  # wraps: -26 deg of disagreement
     with pytest.raises(Abort, match=f"vehicle {v.agent}"):
         _check(d, 10.0)
-    _drift(v, +2.0)  # now -24 deg: a warning, no abort
+    _drift(d, v, +2.0)  # now -24 deg: a warning, no abort
     _check(d, 10.0)
     assert len(_warnings(d)) == 1
 

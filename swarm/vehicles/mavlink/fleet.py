@@ -55,8 +55,7 @@ class MavlinkFleet(Fleet):
         self._on_time: base.TimeSink | None = None
         self._want: dict[str, float] = {}
 
-    @staticmethod
-    def warm_up() -> None:
+    def warm_up(self) -> None:
         """Compile (or load from numba's cache) the packer's kernels before any link is open."""
         SetpointSender([])
 

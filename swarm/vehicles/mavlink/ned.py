@@ -55,11 +55,6 @@ def yaw_world_of_quat(q: np.ndarray) -> float:
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def circular_mean(angles) -> float:
-    a = np.asarray(angles, dtype=float)
-    return float(math.atan2(np.sin(a).mean(), np.cos(a).mean()))
-
-
 def attitude_ned(q_world_flu: np.ndarray, h: float) -> tuple[np.ndarray, tuple[float, float, float]]:
     """A body pose's attitude in a vehicle's NED frame: quaternion FRD -> NED and (roll, pitch, yaw)."""
     r = world_to_ned(h) @ quat_to_matrix(np.asarray(q_world_flu, float)) @ FLU_FRD

@@ -1,0 +1,143 @@
+"""Stopping vehicles: the emergency motor stop shared by the daemon and `swarm estop`."""
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable, Sequence
+
+from swarm.vehicles.base import Fleet
+
+
+def stop_motors(fleet: Fleet, ks: Sequence[int], timeout: float, *, keepalive: bool = True,
+                on_pass: Callable[[], None] | None = None) -> list[int]:
+    """Emergency motor stop of vehicles ``ks``: the stop (and the ground station's keep-alive) every 0.1 s,
+    links read every 10 ms, until each vehicle reported disarmed after the first stop, or ``timeout`` wall
+    seconds passed. Returns the vehicles not confirmed."""
+    first = time.monotonic()
+    deadline = first + timeout
+    todo = list(ks)
+    while todo and time.monotonic() < deadline:
+        if keepalive:
+            fleet.keepalive()
+        for k in todo:
+            fleet.estop(k)
+        t_next = time.monotonic() + 0.1
+        while time.monotonic() < t_next:
+            time.sleep(0.01)
+            fleet.pump(None, time.monotonic())
+        todo = [k for k in todo if fleet.armed[k] or not fleet.heard_t[k] >= first or math.isnan(fleet.heard_t[k])]
+        if on_pass is not None:
+            on_pass()
+    return todo
+
+
+class Landing:
+    """Mixed into `FlightDaemon`: land everything, or stop the motors."""
+
+    def _land_all(self, reason: str, exclude: tuple[int, ...] = (), brake: bool = False) -> None:
+        """Land every armed vehicle (after a 1 s brake if asked) and wait for touchdown and disarm.
+
+        ``exclude``: vehicles the daemon cannot command (link lost) or that are already down; a
+        lost one that is still armed is watched: when its link comes back it is told to land too (it
+        should be landing by its own GCS failsafe), and the wait lasts until it reports disarmed or
+        flight.land_timeout passes.  If the event loop itself fails while landing (a bug in the
+        frame path), landing continues on the links alone."""
+        from swarm.flight.phases import Phase
+
+        if self.dry_run or not self.vehicles:
+            return
+        fl = self.fleet
+        self.landing = True
+        prev_phase, self.phase = self.phase, Phase.LAND
+        self.event("phase", f"land all ({reason})", exclude=[self.f.ids[k] for k in exclude])
+        todo = [v for v in self.vehicles if v.k not in exclude and fl.armed[v.k]]
+        lost = [v for v in self.vehicles if v.k in exclude and fl.armed[v.k]]
+        if not todo and not lost:
+            return
+        lost_hb = {v.k: float(fl.heard_t[v.k]) for v in lost}
+        self._landing_pump = self._pump
+        try:
+            if brake and todo:
+                for v in todo:
+                    v.braking = False
+                    self.brake(v, "before landing")
+                self._brake_t = t_brake = self.now()
+                while self.now() < t_brake + 1.0:
+                    self._land_pump(0.02)
+                self._brake_t = None
+                for v in todo:
+                    v.braking = False
+            for v in todo:
+                fl.land(v.k)
+            t_end = self.now() + self.fc.land_timeout
+            last_send = self.mono()
+            landed = not todo
+            while self.now() < t_end:
+                self._land_pump(0.05)
+                if self.mono() - last_send > 0.5:  # repeat until the vehicle reports it is landing
+                    for v in todo:
+                        if fl.armed[v.k] and not fl.in_landing_mode(v.k):
+                            fl.land(v.k)
+                    for v in lost:
+                        hb = float(fl.heard_t[v.k])
+                        if hb != lost_hb[v.k] and not math.isnan(hb) and fl.armed[v.k] and not fl.in_landing_mode(v.k):
+                            self.event("command", f"{v.agent}: link back, still armed: LAND")
+                            fl.land(v.k)
+                    last_send = self.mono()
+                if not landed and not any(fl.armed[v.k] for v in todo):
+                    landed = True
+                    self.event("phase", "landed and disarmed")
+                if landed and not any(fl.armed[v.k] for v in lost):
+                    for v in lost:
+                        self.event("vehicle", f"{v.agent}: link back, reports disarmed (landed by its own failsafe)")
+                    return
+            for v in todo:
+                if fl.armed[v.k] and self.pos[v.k, 2] < 0.08:
+                    fl.disarm(v.k, force=True)
+                    self.event("command", f"{v.agent}: on the floor but armed after the land timeout: force disarm")
+            self._land_pump(0.5)
+            still = [v.agent for v in todo if fl.armed[v.k]]
+            if still:
+                self.event("error", f"vehicle(s) {', '.join(still)} still armed after landing (land commanded)")
+            gone = [v.agent for v in lost if fl.armed[v.k]]
+            if gone:
+                self.event("error", f"vehicle(s) {', '.join(gone)}: no link; last reported armed (their own GCS "
+                                    "failsafe, set before takeoff, lands them)")
+        finally:
+            self.phase = Phase.LANDED if prev_phase != Phase.LAND else self.phase
+
+    def _land_pump(self, timeout: float) -> None:
+        """The event loop while landing; if it raises (a bug in the frame path), the links alone."""
+        from swarm.flight.failsafes import Abort
+
+        try:
+            self._landing_pump(timeout)
+        except (KeyboardInterrupt, Abort):
+            raise
+        except Exception as e:  # noqa: BLE001 - landing must go on
+            if self._landing_pump == self._bare_pump:
+                raise
+            self.event("exception", f"while landing: {type(e).__name__}: {e}; landing on the links alone")
+            self._landing_pump = self._bare_pump
+            self.fleet.mute()  # the links still track state; the callbacks may be what failed
+
+    def _bare_pump(self, timeout: float) -> None:
+        """Links only: read every vehicle, send the keep-alive at 1 Hz, nothing else."""
+        deadline = self.mono() + timeout
+        while True:
+            self.lt.wait(max(0.0, min(deadline - self.mono(), 0.01)))
+            self.fleet.pump(None, self.mono())
+            if self.timers.due("heartbeat", min(1.0, self.clock.wall_interval(1.0))):
+                self.fleet.keepalive()
+            self.rec.tlog.flush()
+            if self.mono() >= deadline:
+                return
+
+    def _estop_all(self, reason: str) -> None:
+        """Emergency motor stop of every vehicle, repeated until each reports disarmed (1.5 s at most)."""
+        self.event("estop", f"emergency motor stop of all vehicles ({reason})")
+        todo = stop_motors(self.fleet, range(len(self.vehicles)), 1.5, on_pass=self.rec.tlog.flush)
+        if todo:
+            self.event("error", f"emergency stop not confirmed by vehicle(s) {', '.join(self.f.ids[k] for k in todo)}")
+        else:
+            self.event("estop", "every vehicle reports disarmed")

@@ -1,0 +1,64 @@
+"""What the operator sees while a flight runs, and the run's summary (the daemon's `StatusReport` part)."""
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+
+from swarm.core.formation import f_of_positions
+from swarm.sim.kinematic import settling_time
+
+
+class StatusReport:
+    """Mixed into `FlightDaemon`."""
+
+    def _print_status(self, now: float) -> None:
+        wall = self.mono()
+        f = self.f
+        norm = self.err_norm[-1] if self.err_norm else float("nan")
+        lines = [f"t={now:7.2f} phase={self.phase:<10} |e|={norm:.4f} frames={self.frames}"]
+        ur = {i: r for r, i in enumerate(f.followers)}
+        err = f_of_positions(self.pos, f.edges, f.rho) - f.f_star
+        fl = self.fleet
+        for v in self.vehicles:
+            link_age = wall - fl.heard_t[v.k]  # NaN before the first heartbeat
+            u = np.linalg.norm(self.u_last[ur[v.k]]) if v.k in ur else np.linalg.norm(v.last_sp)
+            mine = (f.edges[:, 0] == v.k) | (f.edges[:, 1] == v.k)  # its edges' errors: its local error norm
+            lines.append(f"  {v.agent:>4} {fl.mode_name(v.k)!s:<9} {'ARMED' if fl.armed[v.k] else 'disarmed':<8}"
+                         f" link {link_age:5.2f}s mocap {now - self.seen[v.k]:5.2f}s |u| {u:5.3f}"
+                         f" |e_i| {float(np.linalg.norm(err[mine])):6.4f}{' BRAKE' if v.braking else ''}")
+        if sys.stdout.isatty():
+            print("\x1b[2J\x1b[H" + "\n".join(lines), flush=True)
+        elif self.timers.due("status_line", 5.0):
+            print(lines[0], flush=True)
+
+    def _summary(self, status: str) -> dict[str, Any]:
+        lat = np.array(self.latencies)
+        t = np.array(self.err_t)
+        norm = np.array(self.err_norm)
+        tail = norm[t >= t[-1] * 0.9] if t.size else norm
+        return {
+            "name": self.s.name,
+            "status": status,
+            "dry_run": self.dry_run,
+            "dimension": self.f.dimension,
+            "clock": self.clock.kind,
+            "clock_rate": self.clock.rate,
+            "frames": self.frames,
+            "formation_frames": int(t.size),
+            "frames_skipped_by_law": self.skipped_frames,
+            "formation_duration_s": float(t[-1]) if t.size else 0.0,
+            "error_norm_initial": float(norm[0]) if norm.size else None,
+            "error_norm_final": float(norm[-1]) if norm.size else None,
+            "error_norm_settled_mean": float(tail.mean()) if tail.size else None,
+            "settling_time_s": settling_time(t, norm) if t.size > 1 else None,
+            "max_speed": {v.agent: v.max_speed for v in self.vehicles},
+            "latency_ms": ({"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
+                           if self.latencies else None),
+            "cpu_ms_per_frame": float(np.mean(self.cpu) * 1e3) if self.cpu else None,
+            "failsafes": self.failsafes,
+            "w_hat_final": ({self.f.ids[i]: self.controller.w_hat[r].tolist() for r, i in enumerate(self.f.followers)}
+                            if self.controller is not None else None),
+            "vehicles_armed_at_end": [v.agent for v in self.vehicles if self.fleet.armed[v.k]],
+        }
