@@ -16,7 +16,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from swarm.config.deployment import load_vehicles
+    from swarm.config.load import load_vehicles
     from swarm.flight.landing import stop_motors
     from swarm.vehicles import make_fleet
 
