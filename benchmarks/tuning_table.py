@@ -14,7 +14,8 @@ import numpy as np
 
 from swarm.config.scenario import load_scenario
 from swarm.core.formation import Formation
-from swarm.sim.kinematic import settling_time, simulate, total_disturbance_local
+from swarm.core.metrics import settling_time
+from swarm.sim.kinematic import simulate, total_disturbance_local
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -10,7 +10,8 @@ import numpy as np
 
 from swarm import __version__
 from swarm.config.scenario import Scenario
-from swarm.sim.kinematic import SimResult, settling_time, total_disturbance_local
+from swarm.core.metrics import error_metrics
+from swarm.sim.kinematic import SimResult, total_disturbance_local
 
 
 def timeseries_header(scenario: Scenario) -> list[str]:
@@ -57,9 +58,7 @@ def summarize(scenario: Scenario, res: SimResult) -> dict:
         "duration_s": float(res.t[-1]),
         "dt_s": sim.dt,
         "steps": res.steps,
-        "error_norm_initial": float(norm[0]),
-        "error_norm_final": float(norm[-1]),
-        "settling_time_s": settling_time(res.t, norm),
+        **error_metrics(res.t, norm),
         "max_abs_error_final": float(np.abs(res.errors[-1]).max()),
         "wall_time_s": res.wall_time_s,
         "steps_per_second": res.steps / res.wall_time_s if res.wall_time_s > 0 else None,

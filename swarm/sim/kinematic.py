@@ -17,6 +17,7 @@ import numpy as np
 from swarm.config.scenario import Scenario
 from swarm.core.controller import FormationController
 from swarm.core.formation import f_of_positions
+from swarm.core.metrics import settling_time  # noqa: F401 - re-export (moved to swarm.core.metrics)
 from swarm.core.rotations import quat_to_matrix
 
 
@@ -123,15 +124,3 @@ def total_disturbance_local(scenario: Scenario, local_frames: np.ndarray, t: flo
     v = scenario.leader_velocity(float(t))
     r = quat_to_matrix(np.asarray(local_frames)[f.followers])
     return np.einsum("kji,kj->ki", r, sim.disturbance[f.followers] - v)
-
-
-def settling_time(t: np.ndarray, norm: np.ndarray, fraction: float = 0.05) -> float | None:
-    """First time after which ``norm`` stays below ``fraction`` of its initial value; None if never."""
-    thresh = fraction * norm[0]
-    above = np.flatnonzero(norm >= thresh)
-    if above.size == 0:
-        return float(t[0])
-    last = int(above[-1])
-    if last + 1 >= len(t):
-        return None
-    return float(t[last + 1])

@@ -28,7 +28,7 @@ from swarm.config.scenario import Scenario
 from swarm.core.controller import FormationController
 from swarm.errors import GeometryFault, UserError
 from swarm.core.formation import f_of_positions
-from swarm.sim.kinematic import settling_time
+from swarm.core.metrics import error_metrics
 from swarm.mocap.health import MocapHealth
 from swarm.mocap.source import PoseFrame
 from swarm.report.output import timeseries_header
@@ -170,9 +170,7 @@ def write_replay(out: Path, scenario: Scenario, res: ReplayResult, source: str) 
         "rejected_poses": res.rejected,
         "geometry_faults": res.faults,
         "local_frames": {f.ids[i]: res.local_frames[i].tolist() for i in f.followers},
-        "error_norm_initial": float(norm[0]) if norm.size else None,
-        "error_norm_final": float(norm[-1]) if norm.size else None,
-        "settling_time_s": settling_time(tc, norm) if norm.size else None,
+        **error_metrics(tc, norm),
         "max_abs_error_final": float(np.abs(res.errors[complete][-1]).max()) if norm.size else None,
         "wall_time_s": res.wall_time_s,
     }

@@ -31,6 +31,7 @@ from swarm.config.formation import parse_control, parse_formation, parse_leaders
 from swarm.config.scenario import Scenario, load_scenario
 from swarm.config.schema import Ctx, check_keys, load_yaml
 from swarm.config.simulation import MODELS, parse_simulation
+from swarm.core.metrics import error_metrics
 from swarm.errors import ConfigError, GeometryFault, UserError
 
 #: Axes a sweep may vary, with their kind.
@@ -398,7 +399,7 @@ def build_scenario(spec: RunSpec) -> Scenario:
 
 def metrics(scenario: Scenario, res) -> dict[str, Any]:
     """The per-run figures of merit (see docs/sweeps.md for their definitions)."""
-    from swarm.sim.kinematic import settling_time, total_disturbance_local
+    from swarm.sim.kinematic import total_disturbance_local
 
     f, sim = scenario.formation, scenario.simulation
     norm = np.linalg.norm(res.errors, axis=1)
@@ -413,10 +414,8 @@ def metrics(scenario: Scenario, res) -> dict[str, Any]:
     est = float(np.linalg.norm(res.w_hat[-1] - total, axis=1).max())
     out = {
         "disturbance_norm_max": float(np.linalg.norm(sim.disturbance, axis=1).max()),
-        "error_norm_initial": float(norm[0]),
-        "error_norm_final": float(norm[-1]),
+        **error_metrics(t, norm),
         "edge_length_error_final": float(np.abs(res.errors[-1]).max() * f.rho),
-        "settling_time_s": settling_time(t, norm),
         "peak_command_speed": float(speed.max()),
         "chattering": chatter,
         "estimate_error_final": est,
