@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from swarm.core.rotations import matrix_to_quat, quat_to_matrix
+from swarm.core.rotations import matrix_to_quat, quat_to_matrix, yaw_of_quat
 
 F_ZUP_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FLU_FRD = np.diag([1.0, -1.0, -1.0])
@@ -50,9 +50,9 @@ def yaw_world_of_ned(yaw_ned, h):
 
 
 def yaw_world_of_quat(q: np.ndarray) -> float:
-    """World yaw (rad, counter-clockwise from +x) of a body quaternion [w, x, y, z] (FLU body)."""
-    w, x, y, z = (float(c) for c in q)
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    """World yaw (rad, counter-clockwise from +x) of a body quaternion [w, x, y, z] (FLU body):
+    swarm.core.rotations.yaw_of_quat, the one implementation, as a float."""
+    return float(yaw_of_quat(q))
 
 
 def attitude_ned(q_world_flu: np.ndarray, h: float) -> tuple[np.ndarray, tuple[float, float, float]]:
