@@ -25,6 +25,10 @@ import ast
 import warnings
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.unit
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("swarm", "sitl")
 MAX_LINES = 700

@@ -5,10 +5,13 @@ use it, so all three agree bit for bit on any quaternion, one at a time or stack
 import math
 
 import numpy as np
+import pytest
 
 from swarm.core.rotations import quat_from_yaw, quat_normalize, yaw_of_quat
 from swarm.flight.safety import heading_disagreement_deg
 from swarm.vehicles.mavlink import ned
+
+pytestmark = pytest.mark.unit
 
 
 def _quats():
