@@ -150,14 +150,17 @@ def test_2d_experiment_holds_altitude_and_the_leaders_fly_their_plan(paper_dir):
     q = simulate_quadrotor(s, progress=False)
     lead = s.formation.leaders
     plan = np.array([s.simulation.initial[lead] + leader_displacement(s, t) for t in q.t])
-    # leaders: P on the plan plus feed-forward; at each turn the velocity loop needs ~0.3 s, so the
+    # leaders: the daemon's PI on the plan plus feed-forward (swarm.flight.setpoints.track); at each turn the velocity loop needs ~0.3 s, so the
     # lag is about 0.3 s x 0.05 m/s = 1.5 cm (measured 1.6 cm max); 3 cm allowed
     assert np.linalg.norm(q.positions[:, lead] - plan, axis=2).max() < 0.03
     # altitude: the law has no z in 2D; the altitude loop holds every vehicle's start (measured 5 mm)
     assert np.abs(q.positions[:, :, 2] - s.simulation.initial[:, 2]).max() < 0.02
     assert np.all(q.u[:, :, 2] == 0)
-    # the follower converges while the leaders move: below 5 % of the initial error (measured 2.1 %)
-    assert norm(q)[-1] < 0.05 * norm(q)[0]
+    # the follower converges while the leaders move: after 25 s its error stays in a band of 1-8 % of the
+    # initial error (alpha < 1 on a lagging velocity loop leaves a limit cycle: issue 15; measured max 7.7 %
+    # with the leaders on the P loop and 7.8 % on the daemon's PI), so the whole last 5 s below 10 %
+    tail = q.t >= q.t[-1] - 5.0
+    assert norm(q)[tail].max() < 0.10 * norm(q)[0]
     assert (q.t[1] - q.t[0]) == pytest.approx(0.01)  # sample_dt 0.01 at 100 Hz
 
 

@@ -25,6 +25,11 @@ import numpy as np
 from numba import njit
 
 
+#: m: the PI trackers (leaders, start positions, holds) integrate only within this distance of their target
+#: (integral separation); the daemon and the quadrotor sweep model both use it
+INTEG_RADIUS = 0.25
+
+
 @njit(cache=True)
 def _clip_world(v, vmax_h, vmax_v):
     h = math.hypot(v[0], v[1])

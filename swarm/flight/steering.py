@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.flight.setpoints import clip_world, track
+from swarm.flight.setpoints import INTEG_RADIUS, clip_world, track
 
 
 class Steering:
     """Mixed into `FlightDaemon`: uses its poses (``pos``, ``seen``), limits, fleet and vehicles."""
 
-    #: m: the PI trackers integrate only within this distance of their target (integral separation)
-    INTEG_RADIUS = 0.25
+    INTEG_RADIUS = INTEG_RADIUS  # swarm.flight.setpoints' (m)
 
     def _track(self, k: int, target: np.ndarray, v_ff: np.ndarray, dt: float, gain: float) -> np.ndarray:
         """PI tracking of a world target on mocap -> world velocity (a biased vehicle would drift on P alone);

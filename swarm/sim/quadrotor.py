@@ -10,9 +10,12 @@ optional measurement noise):
   velocity setpoint, yaw held at Q_i's yaw (the local frame is the vehicle's heading frame, so Q_i
   must be a rotation about z). In 2D the law has no vertical component; a P loop holds each
   follower's starting altitude instead.
-- leaders: velocity setpoint v*(t) + leader_kp (p_plan(t) - p), the planned trajectory
+- leaders: the flight daemon's own PI tracker (swarm.flight.setpoints.track, the leader branch of its
+  formation kernel): velocity setpoint v*(t) + g e + g^2/2 I with e = p_plan(t) - p, g =
+  ``quadrotor.leader_kp`` (the daemon's ``flight.leader_gain``), the planned trajectory
   p_plan(t) = p(0) + int_0^t v* closed on the measured position (a leader flown open loop in wind
-  would drift).
+  would drift); the integral I grows only within INTEG_RADIUS of the plan, clamped to
+  +-0.5 m s (the daemon's anti-windup). No speed limits: a scenario has no `limits` section.
 - the paper's constant disturbance w_i is the onboard velocity-estimate bias -w_i (the vehicle flies
   v_cmd - bias = v_cmd + w_i, eq. 17's form); wind, if configured, comes on top.
 
@@ -41,6 +44,7 @@ from swarm.core.controller import FormationController
 from swarm.core.formation import f_of_positions
 from swarm.sim.kinematic import SimResult
 from swarm.core.rotations import quat_to_matrix, yaw_of_quat
+from swarm.flight.setpoints import INTEG_RADIUS, track
 
 #: A vehicle tilted further than this (deg) has lost control (the PID cascade limits it to 20 deg).
 MAX_TILT_DEG = 60.0
@@ -169,21 +173,26 @@ def simulate_quadrotor(
             raise FlightFault(f"agent {a} tilted {tilt:.0f} deg (> {MAX_TILT_DEG:.0f}) at t = {t:.3f} s: lost control")
 
     v_cmd = np.zeros((f.n, 3))
+    integ = np.zeros((len(lead), 3))  # the leaders' PI integrals (zero at t = 0, as the daemon's formation phase)
     t_prev = 0.0
     for c in range(n_ctrl):
         t = (bank.k - k0) * dt_phys
         p_true = bank.pos + offset
         p_meas = p_true if rng is None else p_true + rng.normal(scale=qc.position_noise, size=p_true.shape)
-        u = ctrl.step(p_meas, t - t_prev)  # local frames; dt since the previous measurement
+        dt_law = t - t_prev
+        u = ctrl.step(p_meas, dt_law)  # local frames; dt since the previous measurement
         t_prev = t
         if c % every == 0:
             record(t, p_true, u)
         v_cmd[fol] = np.einsum("kij,kj->ki", r_f, u)  # local -> world
         if d == 2:
             v_cmd[fol, 2] = qc.altitude_kp * (z_ref_f - p_meas[fol, 2])
-        v_cmd[lead] = scenario.leader_velocity(t) + qc.leader_kp * (
-            p0_lead + leader_displacement(scenario, t) - p_meas[lead]
-        )
+        p_plan = p0_lead + leader_displacement(scenario, t)
+        v_plan = np.asarray(scenario.leader_velocity(t), dtype=float)
+        step = min(dt_law, 0.1)  # the daemon's integration step
+        for r, k in enumerate(lead):
+            v_cmd[k] = track(p_plan[r], p_meas[k], v_plan, integ[r], qc.leader_kp, step, INTEG_RADIUS,
+                             math.inf, math.inf)
         bank.set_velocity_target(None, v_cmd, yaw=yaw)  # one call for the whole swarm
         t_next = min((c + 1) / rate, duration)
         bank.step(max(0, min(total_steps, int(round(t_next / dt_phys))) - (bank.k - k0)))
