@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from swarm.core.formation import f_of_positions
-from swarm.sim.kinematic import settling_time
+from swarm.core.metrics import error_metrics
 
 
 class StatusReport:
@@ -37,7 +37,6 @@ class StatusReport:
         lat = np.array(self.latencies)
         t = np.array(self.err_t)
         norm = np.array(self.err_norm)
-        tail = norm[t >= t[-1] * 0.9] if t.size else norm
         return {
             "name": self.s.name,
             "status": status,
@@ -49,10 +48,7 @@ class StatusReport:
             "formation_frames": int(t.size),
             "frames_skipped_by_law": self.skipped_frames,
             "formation_duration_s": float(t[-1]) if t.size else 0.0,
-            "error_norm_initial": float(norm[0]) if norm.size else None,
-            "error_norm_final": float(norm[-1]) if norm.size else None,
-            "error_norm_settled_mean": float(tail.mean()) if tail.size else None,
-            "settling_time_s": settling_time(t, norm) if t.size > 1 else None,
+            **error_metrics(t, norm, settled_fraction=0.9),  # the last tenth of the formation phase
             "max_speed": {v.agent: v.max_speed for v in self.vehicles},
             "latency_ms": ({"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
                            if self.latencies else None),
