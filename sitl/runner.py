@@ -21,7 +21,8 @@ import numpy as np
 from . import frames as fr
 from . import kernels as K
 from .config import EstimatorConfig, PidGains
-from .mavlink_face import MODE_NAMES, MavlinkVehicle
+from .mavlink.copter import MODE_NAMES
+from .mavlink.face import MavlinkVehicle
 from .natnet import NatNetServer
 from .spec import SitlSpec
 from .vehicles import VehicleBank

@@ -30,7 +30,7 @@ class QuadrotorConfig:
     gains: str = "crazyflie21_pid"
     velocity_integral_xy: bool = True  # the onboard velocity loop's integral terms (firmware: on)
     velocity_integral_z: bool = True
-    leader_kp: float = 2.0  # 1/s, leaders' P term on their planned trajectory
+    leader_kp: float = 2.0  # 1/s, the gain g of the leaders' PI tracker (the daemon's flight.leader_gain role)
     altitude_kp: float = 2.0  # 1/s, the altitude loop of 2D formations
     position_noise: float = 0.0  # m, std per axis of the positions the ground station measures
     seed: int = 0  # turbulence and measurement noise
@@ -265,51 +265,10 @@ def _parse_quadrotor(
 
 def _parse_wind(ctx: Ctx, w: str, obj: Any, ids: list[str], index: dict[str, int], seed: int) -> Any:
     """`simulation.quadrotor.wind` -> sitl.config.WindConfig (world frame; gust t0 in scenario time)."""
-    from sitl.config import GustConfig, WindConfig
+    from sitl.yaml_spec import SpecError, parse_wind
 
-    d = check_keys(ctx, w, obj, set(), WIND_KEYS)
-    dflt = WindConfig()
-    mean = as_vector(ctx, f"{w}.mean", d.get("mean", [0.0, 0.0, 0.0]))
-    sigma = as_vector(ctx, f"{w}.sigma", d.get("sigma", [0.0, 0.0, 0.0]))
-    if np.any(sigma < 0):
-        raise ctx.fail(f"{w}.sigma", f"standard deviations must be >= 0, got {d['sigma']!r}")
-    lengths = as_vector(ctx, f"{w}.length_scales", d.get("length_scales", list(dflt.length_scales)))
-    if np.any(lengths <= 0):
-        raise ctx.fail(f"{w}.length_scales", f"Dryden length scales must be > 0 (m), got {d['length_scales']!r}")
-    floor = positive(ctx, f"{w}.airspeed_floor", d.get("airspeed_floor", dflt.airspeed_floor))
-    fixed = d.get("fixed_airspeed")
-    if fixed is not None:
-        fixed = positive(ctx, f"{w}.fixed_airspeed", fixed)
-    per_vehicle = d.get("per_vehicle", True)
-    if not isinstance(per_vehicle, bool):
-        raise ctx.fail(f"{w}.per_vehicle", f"expected true or false, got {per_vehicle!r}")
-    gusts_raw = d.get("gusts", []) or []
-    if not isinstance(gusts_raw, list):
-        raise ctx.fail(f"{w}.gusts", "expected a list of {t0, duration, amplitude, shape, agents} gusts")
-    gusts = []
-    for k, g in enumerate(gusts_raw):
-        where = f"{w}.gusts[{k}]"
-        g = check_keys(ctx, where, g, {"t0", "duration", "amplitude"}, {"shape", "agents"})
-        t0 = as_float(ctx, f"{where}.t0", g["t0"])
-        dur = positive(ctx, f"{where}.duration", g["duration"])
-        amp = as_vector(ctx, f"{where}.amplitude", g["amplitude"])
-        shape = g.get("shape", "pulse")
-        if shape not in ("pulse", "ramp"):
-            raise ctx.fail(f"{where}.shape", f"must be pulse or ramp, got {shape!r}")
-        vehicles = None
-        if g.get("agents") is not None:
-            if not isinstance(g["agents"], list) or not g["agents"]:
-                raise ctx.fail(f"{where}.agents", "expected a non-empty list of agent ids")
-            vehicles = []
-            for j, a in enumerate(g["agents"]):
-                a = agent_id(ctx, f"{where}.agents[{j}]", a)
-                if a not in index:
-                    raise ctx.fail(f"{where}.agents[{j}]", f"unknown agent {a} (agents: {', '.join(ids)})")
-                vehicles.append(index[a])
-            vehicles = tuple(vehicles)
-        gusts.append(GustConfig(t0=t0, duration=dur, amplitude=tuple(amp), shape=shape, vehicles=vehicles))
-    return WindConfig(
-        mean=tuple(mean), sigma=tuple(sigma), length_scales=tuple(lengths), airspeed_floor=floor,
-        fixed_airspeed=fixed, per_vehicle=per_vehicle, gusts=tuple(gusts), seed=seed,
-    )
+    try:  # the SITL's one wind parser; a scenario's gusts name their `agents`
+        return parse_wind(obj, w, ids, gust_key="agents", seed=seed)
+    except SpecError as exc:
+        raise ctx.fail(exc.where, exc.what) from None
 

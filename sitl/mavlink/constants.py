@@ -1,0 +1,55 @@
+"""ArduCopter's numbers the simulated vehicle uses: flight modes (custom_mode), MAV_RESULT and
+MAV_LANDED_STATE values, the parameter table (names, defaults, types, ranges) and the failsafe
+actions.  Plain data, no protocol library: the ground station's config checks `sitl.params` against
+PARAM_TABLE without loading the vehicle logic.  Names follow ArduPilot's (ArduCopter/mode.h,
+Parameters.cpp, GCS_MAVLINK_Copter::base_mode); the values are described, not copied code.
+"""
+from __future__ import annotations
+
+# ArduCopter flight modes (custom_mode numbers)
+STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 3, 4, 5, 6, 9, 17
+MODE_NAMES = {STABILIZE: "STABILIZE", 1: "ACRO", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
+              LOITER: "LOITER", RTL: "RTL", 7: "CIRCLE", LAND: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
+              15: "AUTOTUNE", 16: "POSHOLD", BRAKE: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS",
+              21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE",
+              27: "AUTO_RTL", 28: "TURTLE"}
+SUPPORTED_MODES = {STABILIZE, ALT_HOLD, GUIDED, LOITER, RTL, LAND, BRAKE}
+ARMABLE_MODES = {STABILIZE, ALT_HOLD, GUIDED, LOITER}  # Mode::allows_arming
+GUIDED_FLAG_MODES = {AUTO, GUIDED, RTL, LOITER, BRAKE}  # GCS_MAVLINK_Copter::base_mode (4.5)
+
+# MAV_RESULT numbers, what every command-like method returns
+ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+# MAV_LANDED_STATE numbers (Copter.landed_state)
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+# what fuse_fix did with a position fix
+FIX_FUSED, FIX_IGNORED, FIX_REJECTED = "fused", "ignored", "rejected"
+
+
+# Parameters (ArduCopter names): name -> (default, MAV_PARAM_TYPE, min, max)
+P_INT8, P_INT16, P_INT32, P_REAL32 = 2, 4, 6, 9
+PARAM_TABLE: dict[str, tuple[float, int, float, float]] = {
+    "SYSID_THISMAV": (1, P_INT16, 1, 255),
+    "SYSID_MYGCS": (255, P_INT16, 1, 255),
+    "GUID_TIMEOUT": (3.0, P_REAL32, 0.1, 5.0),
+    "FS_GCS_ENABLE": (0, P_INT8, 0, 7),
+    "FS_GCS_TIMEOUT": (5.0, P_REAL32, 2.0, 120.0),
+    "DISARM_DELAY": (10, P_INT8, 0, 127),
+    "LAND_SPEED": (50, P_INT16, 30, 200),  # cm/s
+    "WPNAV_SPEED": (100, P_REAL32, 10, 2000),  # cm/s (Crazyflie-like, not ArduCopter's 1000)
+    "WPNAV_SPEED_UP": (50, P_REAL32, 10, 1000),  # cm/s, takeoff climb rate (Crazyflie-like, not 250)
+    "WPNAV_SPEED_DN": (50, P_REAL32, 10, 500),  # cm/s (Crazyflie-like, not 150)
+    "WP_YAW_BEHAVIOR": (2, P_INT8, 0, 3),
+    "RTL_ALT": (100, P_INT32, 20, 300000),  # cm (indoor, not 1500)
+    "RTL_LOIT_TIME": (5000, P_INT32, 0, 60000),  # ms
+    "BATT_LOW_VOLT": (3.3, P_REAL32, 0.0, 100.0),
+    "BATT_CRT_VOLT": (3.1, P_REAL32, 0.0, 100.0),
+    "BATT_LOW_TIMER": (10, P_INT8, 0, 120),
+    "BATT_FS_LOW_ACT": (0, P_INT8, 0, 7),
+    "BATT_FS_CRT_ACT": (0, P_INT8, 0, 7),
+    "BATT_CAPACITY": (250, P_INT32, 0, 1_000_000),  # mAh (informational: the airframe file sets the capacity)
+    "ARMING_CHECK": (1, P_INT32, 0, 1 << 20),
+}
+
+# FS_GCS_ENABLE / BATT_FS_*_ACT -> action, without SmartRTL or missions (their fallbacks)
+GCS_FS_ACTIONS = {1: "RTL", 2: "RTL", 3: "RTL", 4: "LAND", 5: "LAND", 6: "RTL", 7: "BRAKE"}
+BATT_FS_ACTIONS = {1: "LAND", 2: "RTL", 3: "RTL", 4: "LAND", 5: "TERMINATE", 6: "RTL", 7: "BRAKE"}

@@ -1,0 +1,514 @@
+"""The ArduCopter-like vehicle logic of one simulated vehicle, free of any protocol (no MAVLink bytes).
+
+`Copter` holds what the firmware decides: the flight mode, arming and its refusals, the guided
+navigation state (takeoff and landing ramps, RTL, hold, velocity / position / acceleration targets,
+GUID_TIMEOUT), the GCS and battery failsafes, the land detector and auto-disarm, vision fixes and
+the parameter store.  It flies row ``index`` of its host's `VehicleBank` and reads the time and the
+attitude views from the host (`sitl.host.VehicleHost`).  Its public methods take plain values (SI
+units, the vehicle's local NED frame, radians) and return ArduPilot's MAV_RESULT numbers, so the
+MAVLink face (`sitl.mavlink.face`) and a codec-free in-process user drive the same vehicle.
+
+Flight behaviour follows the Crazyflie (velocity targets do not hold position; takeoff and landing
+are ramps of a position target); the decisions follow ArduCopter (modes, refusals, GUID_TIMEOUT,
+the GCS and battery failsafes).  Names in the docstrings are ArduPilot's (Copter::set_mode,
+Mode::do_user_takeoff, AC_PosControl, ...): the behaviour is described, nothing of ArduPilot is copied.
+"""
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Callable
+
+import numpy as np
+
+from .. import frames as fr
+from .. import kernels as K
+from .constants import (  # noqa: F401 - re-exported: the Copter's numbers
+    ACCEPTED, ALT_HOLD, ARMABLE_MODES, AUTO, BATT_FS_ACTIONS, BRAKE, DENIED, FAILED, FIX_FUSED, FIX_IGNORED, FIX_REJECTED,
+    GCS_FS_ACTIONS, GUIDED, GUIDED_FLAG_MODES, LAND, LANDED_IN_AIR, LANDED_LANDING, LANDED_ON_GROUND, LANDED_TAKEOFF,
+    LOITER, MODE_NAMES, P_INT8, P_INT16, P_INT32, P_REAL32, PARAM_TABLE, RTL, STABILIZE, SUPPORTED_MODES,
+    TEMP_REJECTED, UNSUPPORTED,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..host import VehicleHost
+
+LAND_DETECT_S = 1.0  # ArduCopter LAND_DETECTOR_TRIGGER_SEC
+MAX_FIX = 1e4  # m: a vision / mocap position fix farther than this from the local origin is not fused
+
+
+def finite(*xs) -> bool:
+    return all(isinstance(x, (int, float)) and math.isfinite(x) for x in xs)
+
+
+def _no_text(text: str, severity: int) -> None:
+    pass
+
+
+def _no_home() -> None:
+    pass
+
+
+class Copter:
+    """ArduCopter-like vehicle logic for row ``index`` of ``host.bank``.
+
+    ``params`` are initial parameter values over PARAM_TABLE's defaults (SYSID_THISMAV among them).
+    ``on_text(text, severity)`` receives what the firmware would say in a STATUSTEXT and ``on_home()``
+    is called when arming sets home; both default to nothing.  Events (mode changes, arming, failsafes)
+    go to ``events`` and to ``host.log_event``.
+    """
+
+    def __init__(self, host: "VehicleHost", index: int, *, name: str, start, heading_offset: float = 0.0,
+                 params: dict[str, float] | None = None, emulate_gps: bool = True, fuse_vision: bool = True,
+                 on_text: Callable[[str, int], None] | None = None, on_home: Callable[[], None] | None = None):
+        self.host = host
+        self.bank = host.bank
+        self.i = index
+        self.name = name
+        self.heading_offset = float(heading_offset)
+        self.emulate_gps = emulate_gps
+        self.fuse_vision = fuse_vision
+        self.on_text = on_text or _no_text
+        self.on_home = on_home or _no_home
+        self.params = {k: float(v[0]) for k, v in PARAM_TABLE.items()}
+        self.params.update({k: float(v) for k, v in (params or {}).items()})
+        self.m_ned = fr.world_to_ned(self.heading_offset)[0]  # world -> local NED
+        self.origin = np.asarray(start, float).copy()
+        self.events: list[tuple[float, str]] = []
+        self.boot(host.t)
+
+    # ------------------------------------------------------------------ state
+    def boot(self, t: float) -> None:
+        """Power-on (also after a reboot): STABILIZE, disarmed; parameters keep their values (EEPROM)."""
+        self.mode = STABILIZE
+        self.armed = False
+        self.airborne = False  # motors producing thrust (ArduCopter: not land_complete)
+        self.nav = "idle"  # idle | hold | velocity | posvel | accel | takeoff | land | rtl
+        self.nav_t = t
+        self.hold_pos = self.bank.pos[self.i].copy()
+        self.vel_target = np.zeros(3)  # world, for posvel / accel
+        self.acc_target = np.zeros(3)
+        self.takeoff_alt = 0.0
+        self.land_z = 0.0
+        self.rtl_phase = ""
+        self.touchdown_t: float | None = None
+        self.ground_since = t
+        self.vel_cmd_t = -1e9
+        self.vel_zeroed = False
+        # home: with a (emulated) GPS fix ArduPilot sets home at boot; arming resets it
+        self.home: np.ndarray | None = self.bank.pos[self.i].copy() if self.emulate_gps else None
+        self.gcs_last_hb: float | None = None
+        self.gcs_failsafe = False
+        self.batt_low_since: float | None = None
+        self.batt_failsafe = False
+        self.batt_critical = False
+        self.param_names = sorted(self.params)
+        self.bank.disarm(self.i)
+
+    def event(self, text: str) -> None:
+        self.events.append((self.host.t, text))
+        self.host.log_event(self.name, text)
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE: 1 on the ground, 2 in the air, 3 taking off, 4 landing."""
+        if not self.armed or not self.airborne:
+            return LANDED_ON_GROUND
+        if self.nav == "takeoff":
+            return LANDED_TAKEOFF
+        if self.nav == "land":
+            return LANDED_LANDING
+        return LANDED_IN_AIR
+
+    def local_ned(self) -> tuple[np.ndarray, np.ndarray]:
+        """The vehicle's own estimate in its local NED frame: position (m), velocity (m/s)."""
+        b, i = self.bank, self.i
+        return self.m_ned @ (b.est_pos[i] - self.origin), self.m_ned @ b.est_vel[i]
+
+    @property
+    def attitude_ned(self) -> np.ndarray:
+        """roll, pitch, yaw (rad) of the body in the local NED frame, as of the host's last attitude update."""
+        return self.host.euler_ned[self.i]
+
+    @property
+    def yaw_ned(self) -> float:
+        return float(self.host.yaw_ned[self.i])
+
+    def _yaw_world(self) -> float:
+        return float(self.host.yaw_world[self.i])
+
+    # ------------------------------------------------------------------ parameters
+    def param_get(self, name: str) -> float | None:
+        return self.params.get(name)
+
+    def param_set(self, name: str, value: float) -> float | None:
+        """Set a known parameter, clamped to its range (integer types rounded); the stored value, or None
+        when ArduPilot would ignore the set (unknown name, NaN / inf)."""
+        if name not in self.params or not math.isfinite(value):
+            return None
+        lo, hi = PARAM_TABLE[name][2:] if name in PARAM_TABLE else (-math.inf, math.inf)
+        v = float(min(max(value, lo), hi))
+        if name in PARAM_TABLE and PARAM_TABLE[name][1] != P_REAL32:
+            v = float(round(v))
+        self.params[name] = v
+        return v
+
+    def param_type(self, name: str) -> int:
+        return PARAM_TABLE[name][1] if name in PARAM_TABLE else P_REAL32
+
+    # ------------------------------------------------------------------ inputs
+    def gcs_heartbeat(self, t: float) -> None:
+        """A heartbeat from the ground station (SYSID_MYGCS) was heard: it feeds the GCS failsafe."""
+        self.gcs_last_hb = t
+
+    def fuse_fix(self, p_ned, t: float) -> str:
+        """A vision / mocap position fix in the local NED frame: FIX_FUSED, FIX_IGNORED (fusion off) or
+        FIX_REJECTED (NaN or absurd: not a position; there is no innovation gate otherwise)."""
+        if not self.fuse_vision:
+            return FIX_IGNORED
+        p_ned = np.asarray(p_ned, float)
+        if not (np.all(np.isfinite(p_ned)) and np.all(np.abs(p_ned) < MAX_FIX)):
+            return FIX_REJECTED
+        self.bank.feed_position_fix(self.i, self.origin + self.m_ned.T @ p_ned, t)
+        return FIX_FUSED
+
+    def _guided_ok(self) -> bool:
+        # on the ground GUIDED needs a takeoff first (ArduCopter: is_disarmed_or_landed)
+        return self.mode == GUIDED and self.airborne and self.armed
+
+    def _yaws(self, yaw: float | None, yaw_rate: float | None) -> tuple[float | None, float | None]:
+        """NED yaw (rad) and yaw rate (rad/s, clockwise) -> world yaw and world rate (counter-clockwise)."""
+        yw = fr.yaw_world_from_ned(yaw, self.heading_offset) if yaw is not None else None
+        return yw, (-yaw_rate if yaw_rate is not None else None)
+
+    def set_position_target(self, p_ned, yaw: float | None = None, *, yaw_rate: float | None = None,
+                            v_ned=None, relative: bool = False, t: float | None = None) -> bool:
+        """GUIDED position target in the local NED frame (``relative``: an offset from the current
+        estimate); with ``v_ned`` the target moves at that velocity (the posvel controller).  ``yaw`` NED
+        rad, else ``yaw_rate`` NED rad/s, else WP_YAW_BEHAVIOR's default.  False when not flying GUIDED."""
+        if not self._guided_ok():
+            return False
+        t = self.host.t if t is None else t
+        b, i = self.bank, self.i
+        yaw_w, rate_w = self._yaws(yaw, yaw_rate)
+        pos = np.asarray(p_ned, float)
+        p_world = (b.est_pos[i] + self.m_ned.T @ pos) if relative else (self.origin + self.m_ned.T @ pos)
+        if v_ned is not None:
+            v_world = self.m_ned.T @ np.asarray(v_ned, float)
+            if yaw_w is None and rate_w is None:
+                yaw_w = self._default_yaw(v_world)
+            self.hold_pos = p_world
+            self.vel_target = v_world
+            self.nav = "posvel"
+            self.vel_cmd_t = t
+            self.vel_zeroed = False
+            b.set_position_target(i, p_world, yaw=yaw_w)
+            if rate_w is not None:
+                b._set_yaw(np.array([i]), None, rate_w)
+            return True
+        if yaw_w is None and rate_w is None:
+            d = p_world - b.est_pos[i]
+            # the position loop's desired velocity is pos_kp x distance: face it as ArduCopter faces its own
+            yaw_w = self._default_yaw(d * float(b.gp[i, K.G_POS_KP]))
+        self.nav = "hold"
+        self.hold_pos = p_world
+        b.set_position_target(i, p_world, yaw=yaw_w)
+        if rate_w is not None:
+            b._set_yaw(np.array([i]), None, rate_w)
+        return True
+
+    def set_velocity_target(self, v_ned, yaw: float | None = None, *, yaw_rate: float | None = None,
+                            t: float | None = None) -> bool:
+        """GUIDED velocity target (local NED, m/s), zeroed after GUID_TIMEOUT without a new one."""
+        if not self._guided_ok():
+            return False
+        yaw_w, rate_w = self._yaws(yaw, yaw_rate)
+        v_world = self.m_ned.T @ np.asarray(v_ned, float)
+        if yaw_w is None and rate_w is None:
+            yaw_w = self._default_yaw(v_world)
+        self.bank.set_velocity_target(self.i, v_world, yaw_rate=rate_w, yaw=yaw_w)
+        self.nav = "velocity"
+        self.vel_cmd_t = self.host.t if t is None else t
+        self.vel_zeroed = False
+        return True
+
+    def set_acceleration_target(self, a_ned, yaw: float | None = None, *, yaw_rate: float | None = None,
+                                t: float | None = None) -> bool:
+        """GUIDED acceleration target (local NED, m/s^2): the velocity target integrates it (ArduCopter's
+        accel controller), within WPNAV_SPEED / _UP / _DN."""
+        if not self._guided_ok():
+            return False
+        b, i = self.bank, self.i
+        yaw_w, rate_w = self._yaws(yaw, yaw_rate)
+        self.acc_target = self.m_ned.T @ np.asarray(a_ned, float)
+        if self.nav not in ("velocity", "accel", "posvel"):
+            self.vel_target = np.zeros(3)
+        elif self.nav == "velocity":
+            self.vel_target = b.vel_sp[i].copy()
+        b.set_velocity_target(i, self.vel_target, yaw_rate=rate_w, yaw=yaw_w)
+        self.nav = "accel"
+        self.vel_cmd_t = self.host.t if t is None else t
+        self.vel_zeroed = False
+        return True
+
+    def set_yaw_target(self, yaw_ned: float) -> bool:
+        """MAV_CMD_CONDITION_YAW's effect: turn to ``yaw_ned`` (rad) when flying GUIDED."""
+        if not (self.airborne and self.mode == GUIDED):
+            return False
+        self.bank._set_yaw(np.array([self.i]), fr.yaw_world_from_ned(yaw_ned, self.heading_offset), None)
+        return True
+
+    def _default_yaw(self, v_world: np.ndarray) -> float | None:
+        """WP_YAW_BEHAVIOR != 0: face along the desired horizontal velocity once it exceeds 5 % of WPNAV_SPEED
+        (AC_PosControl::calculate_yaw_and_rate_yaw); None keeps the current yaw target."""
+        if int(self.params["WP_YAW_BEHAVIOR"]) == 0:
+            return None
+        if math.hypot(v_world[0], v_world[1]) > 0.05 * self.params["WPNAV_SPEED"] / 100.0:
+            return math.atan2(v_world[1], v_world[0])
+        return None
+
+    def guided_stop(self, why: str) -> None:
+        """ArduCopter's mode_guided.init(true): stop where it is (a target it cannot use)."""
+        self.event(f"guided stop: {why}")
+        if self.airborne:
+            self._hold_here()
+
+    def _hold_here(self) -> None:
+        self.nav = "hold"
+        self.hold_pos = self.bank.est_pos[self.i].copy()
+        self.bank.set_position_target(self.i, self.hold_pos, yaw=self._yaw_world())
+
+    # ------------------------------------------------------------------ actions
+    def arm(self, force: bool = False) -> int:
+        """AP_Arming::arm: ACCEPTED, or FAILED (with a STATUSTEXT) in a mode that does not allow arming or,
+        with ARMING_CHECK, in a GCS failsafe or below BATT_CRT_VOLT; ``force`` skips the checks."""
+        if self.armed:
+            return ACCEPTED
+        if not force:
+            if self.mode not in ARMABLE_MODES:
+                self.on_text("Arm: Mode not armable", 4)
+                return FAILED
+            if self.params["ARMING_CHECK"]:
+                if self.gcs_failsafe:
+                    self.on_text("PreArm: GCS failsafe on", 4)
+                    return FAILED
+                if self.bank.battery_voltage[self.i] < self.params["BATT_CRT_VOLT"] or self.batt_failsafe:
+                    self.on_text("PreArm: Battery below minimum arming voltage", 4)
+                    return FAILED
+        self.armed = True
+        self.airborne = False
+        self.home = self.bank.pos[self.i].copy()
+        self.ground_since = self.host.t
+        self.nav = "idle"
+        self.event("armed" + (" (forced)" if force else ""))
+        self.on_home()  # ArduPilot sends HOME when it is set
+        return ACCEPTED
+
+    def disarm(self, force: bool = False, reason: str = "GCS") -> int:
+        """ACCEPTED, or FAILED while flying unless ``force`` (which stops the motors in flight)."""
+        if not self.armed:
+            return ACCEPTED
+        if self.airborne and not force:
+            self.on_text("Disarm: vehicle is flying (use force)", 4)
+            return FAILED
+        self.armed = False
+        self.airborne = False
+        self.nav = "idle"
+        self.bank.disarm(self.i)
+        self.event(f"disarmed ({reason})")
+        return ACCEPTED
+
+    def set_mode(self, mode: int, reason: str = "GCS") -> int:
+        """Copter::set_mode: FAILED for a mode not simulated; entering LAND / RTL in flight starts them,
+        any other mode holds; LAND on the ground disarms."""
+        if mode not in SUPPORTED_MODES:
+            return FAILED  # Copter::set_mode: the mode does not exist (here)
+        if mode == self.mode:
+            return ACCEPTED  # ArduCopter does not re-init the current mode
+        self.mode = mode
+        self.event(f"mode {MODE_NAMES[mode]} ({reason})")
+        if self.airborne:
+            if mode == LAND:
+                self._start_land()
+            elif mode == RTL:
+                self._start_rtl()
+            else:
+                self._hold_here()  # GUIDED / LOITER / BRAKE / STABILIZE / ALT_HOLD: hold (no RC sticks)
+        elif self.armed and mode == LAND:
+            self.disarm(False, "LAND on the ground")
+        return ACCEPTED
+
+    def takeoff(self, alt: float, must_navigate: bool = True) -> int:
+        """Mode::do_user_takeoff: armed, landed, a mode with user takeoff (GUIDED, LOITER; ALT_HOLD unless
+        param3 = 0), climbing (alt > 0 above home)."""
+        user_takeoff = self.mode in (GUIDED, LOITER) or (self.mode == ALT_HOLD and not must_navigate)
+        if not self.armed or self.airborne or not user_takeoff or not finite(alt) or alt <= 0:
+            return FAILED
+        self.takeoff_alt = float(alt)
+        p = self.bank.pos[self.i].copy()
+        self.hold_pos = p
+        self.nav = "takeoff"
+        self.nav_t = self.host.t
+        self.airborne = True
+        self.touchdown_t = None
+        self.bank.set_position_target(self.i, p, yaw=self._yaw_world())
+        self.bank.arm(self.i, hold_current=False)
+        self.event(f"takeoff to {alt:.2f} m")
+        return ACCEPTED
+
+    def _start_land(self) -> None:
+        self.nav = "land"
+        self.hold_pos = self.bank.est_pos[self.i].copy()
+        self.land_z = float(self.hold_pos[2])
+        self.touchdown_t = None
+        self.bank.set_position_target(self.i, self.hold_pos, yaw=self._yaw_world())
+
+    def _start_rtl(self) -> None:
+        self.nav = "rtl"
+        self.rtl_phase = "climb"
+        self.nav_t = self.host.t
+        self.hold_pos = self.bank.est_pos[self.i].copy()
+
+    # ------------------------------------------------------------------ periodic
+    def tick(self, t: float, dt: float) -> None:
+        """One control period at simulated ``t``: ramps, timeouts, land detection, failsafes."""
+        if self.armed:
+            self._fly(t, dt)
+        self._failsafes(t)
+
+    def _fly(self, t: float, dt: float) -> None:
+        b, i = self.bank, self.i
+        landed = b.is_landed(i)
+        home = self.home if self.home is not None else self.origin
+        if self.nav == "takeoff":
+            target = home[2] + self.takeoff_alt
+            climb = self.params["WPNAV_SPEED_UP"] / 100.0
+            z = min(target, home[2] + climb * (t - self.nav_t))
+            self.hold_pos = np.array([self.hold_pos[0], self.hold_pos[1], z])
+            b.pos_sp[i] = self.hold_pos
+            if z >= target and b.pos[i, 2] > target - 0.1:
+                self.nav = "hold"
+                self.event("takeoff complete")
+        elif self.nav == "land":
+            self.land_z -= self.params["LAND_SPEED"] / 100.0 * dt
+            b.set_position_target(i, [self.hold_pos[0], self.hold_pos[1], max(self.land_z, -0.3)])
+            if landed:
+                self.touchdown_t = t if self.touchdown_t is None else self.touchdown_t
+                if t - self.touchdown_t >= LAND_DETECT_S:
+                    self.airborne = False
+                    b.disarm(i)
+                    self.disarm(False, "landed")
+                    return
+            else:
+                self.touchdown_t = None
+        elif self.nav == "rtl":
+            self._rtl(t, home)
+        elif self.nav in ("velocity", "posvel", "accel"):
+            stale = t - self.vel_cmd_t > self.params["GUID_TIMEOUT"]
+            if stale and not self.vel_zeroed:
+                self.vel_zeroed = True
+                self.event("GUID_TIMEOUT: velocity target zeroed")
+                self.vel_target = np.zeros(3)
+                self.acc_target = np.zeros(3)
+                yaw = self._yaw_world()
+                if self.nav == "posvel":
+                    b.set_position_target(i, self.hold_pos, yaw=yaw if b.yaw_mode[i] == K.YAW_RATE else None)
+                else:
+                    b.set_velocity_target(i, [0.0, 0.0, 0.0], yaw=yaw if b.yaw_mode[i] == K.YAW_RATE else None)
+            elif not stale and self.nav == "posvel":
+                self.hold_pos = self.hold_pos + self.vel_target * dt
+                b.pos_sp[i] = self.hold_pos
+            elif not stale and self.nav == "accel":
+                v = self.vel_target + self.acc_target * dt
+                vmax = self.params["WPNAV_SPEED"] / 100.0
+                h = math.hypot(v[0], v[1])
+                if h > vmax:
+                    v[:2] *= vmax / h
+                v[2] = min(max(v[2], -self.params["WPNAV_SPEED_DN"] / 100.0), self.params["WPNAV_SPEED_UP"] / 100.0)
+                self.vel_target = v
+                b.vel_sp[i] = v
+        # touchdown outside LAND and takeoff (flown into the floor): land detector -> ground idle
+        if self.airborne and self.nav not in ("takeoff", "land"):
+            if not landed:
+                self.touchdown_t = None
+            elif self.touchdown_t is None:
+                self.touchdown_t = t
+            elif t - self.touchdown_t >= LAND_DETECT_S:
+                self.airborne = False
+                b.disarm(i)
+                self.nav = "idle"
+                self.ground_since = t
+                self.event("landed")
+        if not self.airborne and self.armed:
+            delay = self.params["DISARM_DELAY"]
+            if delay > 0 and t - self.ground_since >= delay:
+                self.disarm(False, "auto-disarm after DISARM_DELAY")
+
+    def _rtl(self, t: float, home: np.ndarray) -> None:
+        """ModeRTL: climb to RTL_ALT (if lower), return over home, loiter RTL_LOIT_TIME, land (still RTL)."""
+        b, i = self.bank, self.i
+        alt = max(float(self.hold_pos[2]), home[2] + self.params["RTL_ALT"] / 100.0)
+        p = b.est_pos[i]
+        if self.rtl_phase == "climb":
+            b.set_position_target(i, [self.hold_pos[0], self.hold_pos[1], alt])
+            if p[2] > alt - 0.1:
+                self.rtl_phase = "return"
+        if self.rtl_phase == "return":
+            b.set_position_target(i, [home[0], home[1], alt])
+            if math.hypot(p[0] - home[0], p[1] - home[1]) < 0.1:
+                self.rtl_phase = "loiter"
+                self.nav_t = t
+        if self.rtl_phase == "loiter" and t - self.nav_t >= self.params["RTL_LOIT_TIME"] / 1000.0:
+            self.event("RTL: final descent")
+            self._start_land()
+
+    def _failsafes(self, t: float) -> None:
+        # GCS failsafe (Copter::failsafe_gcs_check): only once heartbeats from SYSID_MYGCS have been seen
+        fs = int(self.params["FS_GCS_ENABLE"])
+        if fs and self.gcs_last_hb is not None:
+            lost = t - self.gcs_last_hb > self.params["FS_GCS_TIMEOUT"]
+            if lost and not self.gcs_failsafe:
+                self.gcs_failsafe = True
+                self.event("GCS failsafe")
+                self.on_text("GCS Failsafe", 2)
+                self._failsafe_action(GCS_FS_ACTIONS.get(fs, "RTL"), "GCS failsafe")
+            elif not lost and self.gcs_failsafe:
+                self.gcs_failsafe = False
+                self.event("GCS failsafe cleared")
+        elif self.gcs_failsafe:
+            self.gcs_failsafe = False
+        # battery failsafe (AP_BattMonitor): low / critical voltage for BATT_LOW_TIMER seconds
+        v = float(self.bank.battery_voltage[self.i])
+        low, crt = self.params["BATT_LOW_VOLT"], self.params["BATT_CRT_VOLT"]
+        level = "critical" if crt > 0 and v < crt else "low" if low > 0 and v < low else None
+        if level is None:
+            self.batt_low_since = None
+            return
+        self.batt_low_since = t if self.batt_low_since is None else self.batt_low_since
+        if t - self.batt_low_since < self.params["BATT_LOW_TIMER"]:
+            return
+        if not self.batt_failsafe or (level == "critical" and not self.batt_critical):
+            self.batt_failsafe = True
+            self.batt_critical = level == "critical"
+            self.event(f"battery failsafe {level} ({v:.2f} V)")
+            self.on_text(f"Battery 1 is {level} {v:.2f}V", 2)
+            act = int(self.params["BATT_FS_CRT_ACT" if level == "critical" else "BATT_FS_LOW_ACT"])
+            if act:
+                self._failsafe_action(BATT_FS_ACTIONS.get(act, "LAND"), f"battery failsafe {level}")
+
+    def _failsafe_action(self, action: str, reason: str) -> None:
+        """Copter::do_failsafe_action after the common checks: nothing when disarmed, disarm on the ground."""
+        if not self.armed:
+            return
+        if not self.airborne:
+            self.disarm(True, f"{reason} on the ground")
+            return
+        if action == "TERMINATE":
+            self.disarm(True, reason)
+        elif action == "LAND":
+            if self.nav != "land":
+                self.set_mode(LAND, reason)
+        elif action == "RTL":
+            if self.mode != LAND:
+                self.set_mode(RTL, reason)
+        elif action == "BRAKE":
+            self.set_mode(BRAKE, reason)
