@@ -2,7 +2,9 @@
 
 Each module there defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``.
 User mistakes (:class:`swarm.errors.UserError`) print one line on stderr and exit with their code
-(2 for bad configs); nothing else is caught here, so real bugs keep their traceback.
+(2 for bad configs). A file-system error naming a file the user pointed at (not there, a directory,
+not readable or writable) is one line and exit 2 as well. Nothing else is caught here, so real bugs
+keep their traceback.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarm",
         description="Bearing-only FTISS formation control ground station (Cheah & Deghat).",
+        epilog="New here? `swarm demo` flies the experiment triangle on the built-in SITL; "
+               "`swarm examples DIR` writes the example scenarios, deployments and sweeps to edit.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -52,6 +56,11 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"swarm {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        if exc.filename is None:
+            raise
+        print(f"swarm {args.command}: error: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"swarm {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -74,4 +74,4 @@ def test_plot_writes_figures(tmp_path, paper_dir, capsys):
     for name in ("trajectories", "errors", "estimates", "commands"):
         png = out / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert main(["plot", str(tmp_path / "missing")]) == 1
+    assert main(["plot", str(tmp_path / "missing")]) == 2  # a missing path: one line, exit 2 (issue 19)

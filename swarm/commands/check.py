@@ -55,6 +55,13 @@ def problems_of(path: str) -> list[str]:
 
 
 def run(args) -> int:
+    from pathlib import Path
+
+    from swarm.bundled import missing_file_message
+
+    if not Path(args.scenario).exists():  # one line naming it, and where the examples come from
+        print(f"swarm check: error: {missing_file_message(args.scenario)}", file=sys.stderr)
+        return 2
     probs = problems_of(args.scenario)
     if probs:
         for p in probs:

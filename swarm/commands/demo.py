@@ -16,22 +16,34 @@ def add_arguments(p):
     p.add_argument("--out", default="runs/demo", help="output directory (default runs/demo)")
     p.add_argument("--speed", type=float, default=2.0, help="SITL speed-up (simulated s per wall s, default 2)")
     p.add_argument("--duration", type=float, help="formation phase length (s, default the config's 30 s)")
+    p.add_argument("--config", help="a SITL deployment to fly instead of the packaged experiment triangle "
+                                    "(`swarm examples DIR` writes it, DIR/sitl/experiment_triangle_2d.yaml, to edit)")
 
 
 def run(args) -> int:
-    from swarm.sim.demo import run_demo
+    from swarm.bundled import DEMO_EXAMPLE
+    from swarm.sim.demo import demo_source, run_demo
 
     if not args.speed > 0:
         raise UserError(f"--speed must be > 0, got {args.speed}")
+    if args.duration is not None and not args.duration > 0:
+        raise UserError(f"--duration must be > 0, got {args.duration}")
+    demo_source(args.config)  # a missing or bad --config: one line, before anything starts
     out = Path(args.out)
-    print(f"swarm demo: SITL at {args.speed:g}x, experiment triangle in wind -> {out}", flush=True)
-    summary = run_demo(out, speed=args.speed, duration=args.duration)
+    if args.config is None:
+        what = (f"experiment triangle in wind (packaged {DEMO_EXAMPLE}; `swarm examples DIR` writes it to edit, "
+                "then --config DIR/" + DEMO_EXAMPLE + ")")
+    else:
+        what = args.config
+    print(f"swarm demo: SITL at {args.speed:g}x, {what} -> {out}", flush=True)
+    summary = run_demo(out, speed=args.speed, duration=args.duration, config=args.config)
     run_dir = out / "run"
     print(f"status: {summary['status']}")
     if summary.get("error_norm_final") is not None:
+        est = "; ".join(f"{a}: {[round(x, 3) for x in w]}" for a, w in (summary.get("w_hat_final") or {}).items())
         print(f"formation error norm {summary['error_norm_initial']:.3f} -> {summary['error_norm_final']:.3f} "
-              f"(mean over the last 10 %: {summary['error_norm_settled_mean']:.3f}); follower estimate "
-              f"{[round(x, 3) for x in summary['w_hat_final']['3']]} m/s in its own NED frame")
+              f"(mean over the last 10 %: {summary['error_norm_settled_mean']:.3f}); disturbance estimate "
+              f"(m/s, each follower's own NED frame) {est}")
     try:
         from swarm.report.plotting import plot_run
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from swarm.errors import UserError
+from swarm.errors import ConfigError, UserError
 
 NAME = "plot"
 ORDER = 30
@@ -19,6 +19,8 @@ def run(args) -> int:
     from swarm.report.plotting import plot_run
 
     d = Path(args.run_dir)
+    if not d.exists():
+        raise ConfigError(f"{d}: no such directory")
     if not d.is_dir():
         raise UserError(f"{d}: not a directory")
     if (d / "sweep.csv").is_file():  # a sweep directory (`swarm sweep`): the aggregate figures

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from swarm.config.scenario import load_scenario
-from swarm.errors import UserError
+from swarm.errors import ConfigError, UserError
 
 NAME = "replay"
 ORDER = 40
@@ -31,6 +31,8 @@ def run(args) -> int:
 
     frames = None
     src = Path(args.source)
+    if not src.exists():
+        raise ConfigError(f"{src}: no such file or directory")
     if is_run_dir(src) and args.scenario is None:
         return _replay_run_dir(src, Path(args.out))
     if args.scenario is None:

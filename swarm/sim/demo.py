@@ -1,7 +1,8 @@
 """`swarm demo`: the SITL and the daemon over real sockets, one command (the README's main job).
 
-Starts `swarm sitl` with the paper's experiment triangle in wind (configs/sitl/experiment_triangle_2d
-.yaml, on free UDP ports) in a child process, flies it with the daemon in this process (MAVLink over
+Starts `swarm sitl` with the paper's experiment triangle in wind (the packaged example
+sitl/experiment_triangle_2d.yaml, i.e. the repository's configs/sitl/, or a deployment of the user's
+own, on free UDP ports) in a child process, flies it with the daemon in this process (MAVLink over
 UDP, poses over NatNet through the motioncapture OptiTrack client), lands, writes the run directory
 and its plots, and stops the SITL.
 """
@@ -17,10 +18,8 @@ from pathlib import Path
 
 import yaml
 
-from swarm.errors import UserError
-
-ROOT = Path(__file__).resolve().parents[1]
-DEMO_CONFIG = ROOT / "configs" / "sitl" / "experiment_triangle_2d.yaml"
+from swarm.bundled import DEMO_EXAMPLE, example_bytes, missing_file_message
+from swarm.errors import ConfigError, UserError
 
 
 def free_udp_block(n: int, start: int = 24560) -> int:
@@ -56,9 +55,27 @@ def on_free_ports(doc: dict) -> dict:
     return doc
 
 
-def demo_deployment(out: Path, config: Path = DEMO_CONFIG, duration: float | None = None) -> Path:
-    """A copy of the demo config on free ports (:func:`on_free_ports`), in ``out``."""
-    doc = on_free_ports(yaml.safe_load(config.read_text()))
+def demo_source(config: str | Path | None = None) -> dict:
+    """The demo's deployment, parsed: ``config`` (a path), or the packaged example. It must be a valid
+    deployment with vehicles and a mocap section (what `swarm sitl` simulates and the daemon flies)."""
+    from swarm.config.scenario import load_scenario
+
+    if config is None:
+        return yaml.safe_load(example_bytes(DEMO_EXAMPLE))
+    path = Path(config)
+    if not path.exists():
+        raise ConfigError(missing_file_message(path))
+    sections = load_scenario(path).sections  # one line (exit 2) on any problem of the file
+    missing = [k for k in ("vehicles", "mocap") if k not in sections]
+    if missing:
+        raise ConfigError(f"{path}: the demo flies a deployment on the SITL: it needs "
+                          f"{' and '.join(missing)} section(s) (like {DEMO_EXAMPLE} of `swarm examples DIR`)")
+    return yaml.safe_load(path.read_text())
+
+
+def demo_deployment(out: Path, config: str | Path | None = None, duration: float | None = None) -> Path:
+    """A copy of the demo config (:func:`demo_source`) on free ports (:func:`on_free_ports`), in ``out``."""
+    doc = on_free_ports(demo_source(config))
     if duration is not None:
         doc.setdefault("flight", {})["duration"] = duration
     out.mkdir(parents=True, exist_ok=True)
@@ -67,14 +84,15 @@ def demo_deployment(out: Path, config: Path = DEMO_CONFIG, duration: float | Non
     return path
 
 
-def run_demo(out: Path, speed: float = 2.0, duration: float | None = None) -> dict:
+def run_demo(out: Path, speed: float = 2.0, duration: float | None = None,
+             config: str | Path | None = None) -> dict:
     from swarm.config.scenario import load_scenario
     from swarm.flight.daemon import FlightDaemon
 
     out = Path(out)
     if (out / "run" / "events.jsonl").exists():
         raise UserError(f"{out} already holds a demo run; choose another --out")
-    cfg = demo_deployment(out, duration=duration)
+    cfg = demo_deployment(out, config=config, duration=duration)
     log = open(out / "sitl.log", "w")
     sitl = subprocess.Popen([sys.executable, "-m", "swarm", "sitl", str(cfg), "--speed", str(speed),
                              "--truth", str(out / "truth.csv")], stdout=subprocess.PIPE, stderr=log, text=True)
