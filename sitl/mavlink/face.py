@@ -104,6 +104,19 @@ class MavlinkVehicle(MavlinkCodec):
     def m_ned(self) -> np.ndarray:
         return self.copter.m_ned
 
+    # the vehicle's verbs (the Copter's: plain values in, MAV_RESULT out)
+    def arm(self, force: bool = False) -> int:
+        return self.copter.arm(force)
+
+    def disarm(self, force: bool, reason: str) -> int:
+        return self.copter.disarm(force, reason)
+
+    def set_mode(self, mode: int, reason: str) -> int:
+        return self.copter.set_mode(mode, reason)
+
+    def takeoff(self, alt: float, must_navigate: bool = True) -> int:
+        return self.copter.takeoff(alt, must_navigate)
+
     def landed_state(self) -> int:
         return self.copter.landed_state
 
