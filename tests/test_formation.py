@@ -125,8 +125,10 @@ def test_lambda_min_plus_scales_as_one_over_rho_squared():
 
     f = _formation(K4, complete_edges(4), rho=0.1)
     lam = rigidity_report(f).lambda_min_plus
+    assert lam > 0
     for rho in (0.05, 0.2, 0.37):
-        assert np.isclose(rigidity_report(dataclasses.replace(f, rho=rho)).lambda_min_plus, lam * (0.1 / rho) ** 2)
+        got = rigidity_report(dataclasses.replace(f, rho=rho)).lambda_min_plus
+        np.testing.assert_allclose(got, lam * (0.1 / rho) ** 2, rtol=1e-9, atol=0)  # relative only: 0 fails
 
 
 def test_directed_follower_edges_match_the_definition():
@@ -148,3 +150,94 @@ def test_directed_follower_edges_match_the_definition():
         assert list(zip(obs.tolist(), nbr.tolist(), eid.tolist())) == want
         sees = f.observers_matrix()
         assert {(int(i), int(j)) for i, j in zip(*np.nonzero(sees))} == {(a, b) for a, b, _ in want}
+
+
+def _lambda_independent(p, edges, leaders, rho):
+    """lambda_min^+ without swarm.core.formation: the Jacobian of f_k = ||p_j - p_i|| / rho by central
+    differences, restricted to the follower columns (R_E M_bar), and its smallest positive singular
+    value squared (the non-zero eigenvalues of R_E M_bar R_E^T are those of (R_E M_bar)^T R_E M_bar)."""
+    p = np.asarray(p, float)
+    n, d = p.shape
+    edges = np.asarray(edges)
+
+    def f(q):
+        return np.linalg.norm(q[edges[:, 1]] - q[edges[:, 0]], axis=1) / rho
+
+    cols = []
+    for a in range(n):
+        if a in leaders:
+            continue
+        for c in range(d):
+            dq = np.zeros_like(p)
+            dq[a, c] = 1e-6
+            cols.append((f(p + dq) - f(p - dq)) / 2e-6)
+    sv = np.linalg.svd(np.array(cols).T, compute_uv=False)
+    return float(np.min(sv[sv > 1e-6 * sv.max()]) ** 2)
+
+
+REGULAR_K4 = [[-0.5, 0, 0], [0.5, 0, 0], [0, np.sqrt(3) / 2, 0], [0, np.sqrt(3) / 6, np.sqrt(2 / 3)]]
+
+
+@pytest.mark.parametrize("rho", [0.1, 0.15, 0.37])
+def test_lambda_min_plus_of_the_triangle_by_hand(rho):
+    """2D triangle, leaders 0 and 1, follower 2: only edges (0,2) and (1,2) have follower columns, so
+    R_E M_bar R_E^T = rho^-2 [[0, 0, 0], [0, 1, c], [0, c, 1]] with c = g_02 . g_12 (the cosine of the
+    angle at the follower); eigenvalues 0, (1 - c) / rho^2, (1 + c) / rho^2 -> lambda_min^+ = (1 - c) / rho^2.
+    TRI: c = (-0.25 + 0.64) / 0.89, so (1 - c) = 0.5 / 0.89; the equilateral triangle: c = 1/2."""
+    for shape, one_minus_c in ((TRI, 0.5 / 0.89), ([[0, 0], [1, 0], [0.5, np.sqrt(3) / 2]], 0.5)):
+        f = _formation(shape, complete_edges(3), rho=rho)
+        lam = rigidity_report(f).lambda_min_plus
+        assert lam > 0
+        np.testing.assert_allclose(lam, one_minus_c / rho**2, rtol=1e-9, atol=0)
+        np.testing.assert_allclose(lam, _lambda_independent(shape, f.edges, (0, 1), rho), rtol=1e-6, atol=0)
+
+
+def test_lambda_min_plus_of_k4_by_hand():
+    """Regular tetrahedron, unit edges, leaders 0 and 1: both followers moving along the leader edge's
+    direction t (g_23 . t = 0, g_02 . t = -g_12 . t = 1/2) is an eigenvector of (R_E M_bar)^T R_E M_bar with
+    eigenvalue 1/2 (twice: in phase and in antiphase); the others are 3/2, (7 +- sqrt 17) / 4 and 0
+    (trace 6 = 4 single-follower edges + 2 for edge (2,3)), so lambda_min^+ = 1 / (2 rho^2). The square
+    with both diagonals (2D K4, leaders 0 and 1): the reflection x -> 1 - x splits it into
+    [[5/2, 1/2], [1/2, 3/2]] and [[1/2, 1/2], [1/2, 3/2]], lambda_min^+ = (1 - 1/sqrt 2) / rho^2."""
+    for shape, want in ((REGULAR_K4, 0.5), (SQUARE, 1 - 1 / np.sqrt(2))):
+        for rho in (0.1, 0.25):
+            f = _formation(shape, complete_edges(4), rho=rho)
+            lam = rigidity_report(f).lambda_min_plus
+            assert lam > 0
+            np.testing.assert_allclose(lam, want / rho**2, rtol=1e-9, atol=0)
+            np.testing.assert_allclose(lam, _lambda_independent(shape, f.edges, (0, 1), rho), rtol=1e-6, atol=0)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_lambda_min_plus_equals_an_independent_eigen_computation(d):
+    rng = np.random.default_rng(40 + d)
+    for n, nl in ((5, 2), (7, 3), (6, 1 if d == 2 else 2)):
+        p = rng.normal(size=(n, d))
+        f = _formation(p, complete_edges(n), leaders=tuple(range(nl)))
+        lam = rigidity_report(f).lambda_min_plus
+        assert lam > 0
+        np.testing.assert_allclose(lam, _lambda_independent(p, f.edges, tuple(range(nl)), f.rho), rtol=1e-6, atol=0)
+
+
+def test_swarm_check_prints_the_triangle_s_lambda_min_plus(capsys):
+    """The paper's experiment triangle (equilateral, h_c = 0.15 m): lambda_min^+ = 0.5 / 0.15^2 = 22.2222."""
+    from pathlib import Path
+
+    from swarm.cli import main
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "paper" / "experiment_triangle_2d.yaml"
+    assert main(["check", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"lambda_min^+(R_E M_bar R_E^T) = {0.5 / 0.15**2:.6g}\n" in out
+
+
+def test_elevation_angles_closed_forms():
+    """Eq. (5): theta = arctan(h_c / l), 45 deg at l = h_c; eq. (8): theta = 2 arcsin(r_c / l), 60 deg at
+    l = 2 r_c (the paper's upper end, pi / 3) and 2 arcsin(1/4) at l = 4 r_c."""
+    from swarm.core.formation import elevation_angles
+
+    np.testing.assert_allclose(elevation_angles(np.array([0.15, 0.3]), 0.15, 2), [np.pi / 4, np.arctan(0.5)], rtol=1e-12)
+    np.testing.assert_allclose(elevation_angles(np.array([0.2, 0.4]), 0.1, 3), [np.pi / 3, 2 * np.arcsin(0.25)],
+                               rtol=1e-12)
+    rep = rigidity_report(_formation(REGULAR_K4, complete_edges(4), rho=0.5))  # unit edges, l = 2 r_c
+    np.testing.assert_allclose([rep.theta_min_deg, rep.theta_max_deg], [60.0, 60.0], rtol=1e-9)

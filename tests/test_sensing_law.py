@@ -158,3 +158,79 @@ def test_neighbour_inside_ball_is_a_fault_and_overlap_a_warning():
         u = c.step(p, 0.01)
     assert any(issubclass(w.category, GeometryWarning) for w in rec)
     assert np.all(np.isfinite(u))
+
+
+def _s_from_positions(f, frames, p, i):
+    """s_i = sum_j ^i g_ij (f_ij - f*_ij), from world positions (eq. 18): f = l / rho, ^i g = Q_i^T g."""
+    qt = quat_to_matrix(frames[i]).T
+    s = np.zeros(3)
+    for k, (a, b) in enumerate(f.edges):
+        if i in (a, b):
+            e = p[b if a == i else a] - p[i]
+            l = np.linalg.norm(e)
+            s += qt @ (e / l) * (l / f.rho - f.f_star[k])
+    return s
+
+
+def test_estimate_integrates_the_previous_measurement_at_moving_positions():
+    """Eq. (18) over three frames at three different positions, with k_p, k_e, alpha all distinct
+    (and |s| far from 1), so that the update order and each gain show:
+
+        w_1 = 0,  w_2 = -k_e s_1 dt_2,  w_3 = w_2 - k_e s_2 dt_3,  u_k = k_p sig(s_k)^alpha - w_k.
+
+    Integrating the current s instead (an implicit step) gives w_2 = -k_e s_2 dt_2, a swapped
+    k_p / alpha or k_p / k_e a different u: each differs here by far more than the tolerance."""
+    rng = np.random.default_rng(5)
+    frames = np.tile([1.0, 0, 0, 0], (4, 1))
+    frames[2:] = random_quats(rng, 2)
+    kp, ke, alpha = 0.8, 0.3, 0.6
+    f, ctrl = _tetra_controller(frames, kp=kp, ke=ke, alpha=alpha)
+    base = np.array([[-0.5, 0, 0], [0.5, 0, 0], [-0.1, -0.1, 0.8], [-0.2, 0.9, 0.5]])
+    ps = [base, base + [[0, 0, 0], [0, 0, 0], [0.3, 0.2, -0.1], [0.1, -0.4, 0.2]],
+          base + [[0, 0, 0], [0, 0, 0], [0.5, 0.6, -0.3], [0.3, -0.6, 0.1]]]
+    dts = [0.01, 0.037, 0.021]
+    us, ws = [], []
+    for p, dt in zip(ps, dts):
+        us.append(ctrl.step(p, dt).copy())
+        ws.append(ctrl.w_hat.copy())
+    for row, i in enumerate(f.followers):
+        s = [_s_from_positions(f, frames, p, i) for p in ps]
+        assert np.linalg.norm(s[1] - s[0]) > 0.5 * np.linalg.norm(s[0])  # the positions really differ
+        assert np.all(np.abs(np.abs(s[0]) - 1.0) > 0.05)  # |s|^alpha != |s|: alpha shows
+        w = [np.zeros(3), -ke * s[0] * dts[1]]
+        w.append(w[1] - ke * s[1] * dts[2])
+        for k in range(3):
+            np.testing.assert_allclose(ws[k][row], w[k], rtol=1e-10, atol=1e-15)
+            np.testing.assert_allclose(us[k][row], kp * np.sign(s[k]) * np.abs(s[k]) ** alpha - w[k], rtol=1e-10)
+
+
+def test_reset_starts_the_estimate_afresh_without_integrating_the_old_s():
+    """After reset() the next measurement is a first one again: w_hat stays 0 however long the dt (the s
+    of the frames before the reset is not integrated), and the one after integrates that first one's s."""
+    frames = np.tile([1.0, 0, 0, 0], (4, 1))
+    f, ctrl = _tetra_controller(frames, kp=0.8, ke=0.3, alpha=0.6)
+    p = np.array([[-0.5, 0, 0], [0.5, 0, 0], [-0.1, -0.1, 0.8], [-0.2, 0.9, 0.5]])
+    ctrl.step(p, 0.01)
+    ctrl.step(p, 0.02)
+    assert np.all(ctrl.w_hat != 0.0)
+    ctrl.law.reset()
+    q = p + [[0, 0, 0], [0, 0, 0], [0.2, 0.1, 0.0], [0.0, -0.3, 0.1]]
+    u = ctrl.step(q, 5.0).copy()
+    assert np.all(ctrl.w_hat == 0.0)
+    for row, i in enumerate(f.followers):
+        s = _s_from_positions(f, frames, q, i)
+        np.testing.assert_allclose(u[row], 0.8 * np.sign(s) * np.abs(s) ** 0.6, rtol=1e-10)
+    ctrl.step(p, 0.04)
+    for row, i in enumerate(f.followers):
+        np.testing.assert_allclose(ctrl.w_hat[row], -0.3 * _s_from_positions(f, frames, q, i) * 0.04, rtol=1e-10)
+
+
+def test_neighbour_inside_the_ball_anywhere_below_r_c_is_that_fault():
+    """Eq. (10) needs l > r_c: at 0.07 m and 0.099 m with r_c = 0.1 m the sensor names the ball, not a
+    later symptom (NaN tangents)."""
+    frames = np.tile([1.0, 0, 0, 0], (4, 1))
+    for d in (0.07, 0.099):
+        _, c = _tetra_controller(frames)
+        p = np.array([[-0.5, 0, 0], [0.5, 0, 0], [0.5, d, 0], [-0.2, 0.9, 0.5]])
+        with pytest.raises(GeometryFault, match="inside its virtual ball"):
+            c.step(p, 0.01)

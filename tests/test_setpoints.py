@@ -124,4 +124,75 @@ def test_one_vehicle_track_and_clip_are_the_formation_kernel_s():
     want[:, 2] = np.clip(v[:, 2], -0.3, 0.3)
     np.testing.assert_allclose(clip_world(v, 0.5, 0.3), want, rtol=1e-12)
     np.testing.assert_allclose(clip_world(v[3], 0.5, 0.3), want[3], rtol=1e-12)
-    assert clip_world(v, 0.5, 0.3) is not v and np.array_equal(v, v)  # the input is left alone
+    before = v.copy()
+    assert clip_world(v, 0.5, 0.3) is not v
+    np.testing.assert_array_equal(v, before)  # the input is left alone
+    assert np.any(np.hypot(before[:, 0], before[:, 1]) > 0.5)  # ... though clipping it would change it
+
+
+def test_leader_integral_term_closed_form_with_a_non_zero_integral():
+    """The leader's PI with I != 0, by hand: v = v* + g e + (g^2 / 2) I, then I <- I + e step.
+
+    gain 0.6: g = 0.6, g^2 / 2 = 0.18, g^2 = 0.36, g / 2 = 0.3 all differ, so a wrong factor shows.
+    M = identity (the world -> NED map is not under test here, so the numbers read directly)."""
+    Ms = np.stack([np.eye(3), np.eye(3)])
+    pos = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])
+    plan = np.array([[0.1, -0.05, 1.04], [0.0, 0.0, 0.0]])  # e = (0.1, -0.05, 0.04), |e| < 0.25
+    v_plan = np.array([0.02, 0.01, 0.0])
+    integ = np.array([[0.2, -0.1, 0.3], [0.0, 0.0, 0.0]])
+    out = np.zeros((2, 3))
+    assert formation_setpoints(np.zeros((1, 3)), pos, np.array([1]), np.array([0]), Ms, False, 1.0, 2.0, plan,
+                               v_plan, 0.6, integ, np.zeros(2, bool), 0.01, 0.25, 5.0, 5.0, out)
+    # v = (0.02 + 0.06 + 0.036, 0.01 - 0.03 - 0.018, 0 + 0.024 + 0.054)
+    np.testing.assert_allclose(out[0], [0.116, -0.038, 0.078], rtol=1e-12)
+    np.testing.assert_allclose(integ[0], [0.201, -0.1005, 0.3004], rtol=1e-12)
+    # the single-vehicle tracker is the same PI
+    i1 = np.array([0.2, -0.1, 0.3])
+    got = track(plan[0], pos[0], v_plan, i1, 0.6, 0.01, 0.25, 5.0, 5.0)
+    np.testing.assert_allclose(got, [0.116, -0.038, 0.078], rtol=1e-12)
+    np.testing.assert_allclose(i1, [0.201, -0.1005, 0.3004], rtol=1e-12)
+    # braking holds the integral, the command keeps its integral term
+    integ = np.array([[0.2, -0.1, 0.3], [0.0, 0.0, 0.0]])
+    assert formation_setpoints(np.zeros((1, 3)), pos, np.array([1]), np.array([0]), Ms, False, 1.0, 2.0, plan,
+                               v_plan, 0.6, integ, np.array([True, False]), 0.01, 0.25, 5.0, 5.0, out)
+    np.testing.assert_allclose(out[0], [0.116, -0.038, 0.078], rtol=1e-12)
+    np.testing.assert_array_equal(integ[0], [0.2, -0.1, 0.3])
+
+
+def test_leader_integral_is_bounded_to_half_a_metre_second():
+    """The integral saturates at +-0.5 (m s) per axis: from 0.4995 a step of e * step = 0.002 ends at 0.5,
+    from -0.4995 at -0.5; an axis inside the bound just adds e * step."""
+    Ms = np.stack([np.eye(3), np.eye(3)])
+    pos = np.zeros((2, 3))
+    plan = np.array([[0.2, -0.2, 0.1], [0.0, 0.0, 0.0]])
+    integ = np.array([[0.4995, -0.4995, 0.1], [0.0, 0.0, 0.0]])
+    out = np.zeros((2, 3))
+    assert formation_setpoints(np.zeros((1, 3)), pos, np.array([1]), np.array([0]), Ms, False, 1.0, 2.0, plan,
+                               np.zeros(3), 0.6, integ, np.zeros(2, bool), 0.01, 1.0, 5.0, 5.0, out)
+    np.testing.assert_allclose(integ[0], [0.5, -0.5, 0.101], rtol=1e-12)
+    i1 = np.array([0.4995, -0.4995, 0.1])
+    track(plan[0], pos[0], np.zeros(3), i1, 0.6, 0.01, 1.0, 5.0, 5.0)
+    np.testing.assert_allclose(i1, [0.5, -0.5, 0.101], rtol=1e-12)
+
+
+def test_follower_command_goes_to_the_world_by_M_transposed_and_back_by_M():
+    """A 3D follower's command in its frame: v_world = M^T u, limits in the world, out = M v_world. With a
+    proper rotation M (not symmetric, unlike the NED maps, which are reflections: M = M^T there) an
+    unclipped command comes out unchanged, and the vertical limit acts on the world's vertical M^T u."""
+    c, s = math.cos(0.7), math.sin(0.7)
+    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(0.4), -math.sin(0.4)], [0.0, math.sin(0.4), math.cos(0.4)]])
+    M = rx @ rz  # world -> frame
+    assert not np.allclose(M, M.T)
+    Ms = np.stack([np.eye(3), M])
+    pos = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])
+    u = np.array([[0.2, -0.1, 0.15]])
+    out = np.zeros((2, 3))
+    args = (pos, np.array([1]), np.array([0]), Ms, False, 1.0, 2.0, pos.copy(), np.zeros(3), 0.6, np.zeros((2, 3)),
+            np.zeros(2, bool), 0.01, 0.25)
+    assert formation_setpoints(u, *args, 5.0, 5.0, out)
+    np.testing.assert_allclose(out[1], u[0], rtol=1e-12)
+    vw = M.T @ u[0]
+    vz = 0.5 * abs(vw[2])
+    assert formation_setpoints(u, *args, 5.0, vz, out)
+    np.testing.assert_allclose(out[1], M @ [vw[0], vw[1], math.copysign(vz, vw[2])], rtol=1e-12)
