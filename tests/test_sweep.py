@@ -142,7 +142,9 @@ def test_invalid_parameter_sets_and_faults_are_recorded_not_fatal(tmp_path, monk
 
 
 def test_dask_results_equal_local_results_run_for_run(tmp_path):
-    pytest.importorskip("distributed")
+    from conftest import require
+
+    require("distributed")
     from distributed import LocalCluster
 
     p = _write(tmp_path, {"variants": {"ftiss": {}, "no_estimate": {"ke": 0.0}},

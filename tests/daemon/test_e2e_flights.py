@@ -11,7 +11,9 @@ import pytest
 
 from daemon_helpers import Sitl, deployment, read_csv, swarm_run
 
-pytest.importorskip("motioncapture")
+from conftest import require  # noqa: E402  (tests/conftest.py)
+
+require("motioncapture")  # a required component: missing, the session fails (tests/conftest.py)
 
 
 def fly(tmp_path, name, overrides=None, speed=5.0, tag="run"):

@@ -9,14 +9,17 @@ seconds), so faults at SITL t = 36 s fall inside a 24 s formation phase; each te
 """
 from __future__ import annotations
 
+import re
+
 import numpy as np
-import pytest
 
 from failsafe_helpers import (
     SitlTime, assert_all_down, events_of, first_t, fly, formation_window, read_tlog, run_to_sitl,
 )
 
-pytest.importorskip("motioncapture")
+from conftest import require  # noqa: E402  (tests/conftest.py)
+
+require("motioncapture")  # a required component: missing, the session fails (tests/conftest.py)
 
 TRI = "experiment_triangle_2d"
 SPEED = 6.0
@@ -242,7 +245,11 @@ def test_separation_below_the_minimum_brakes_then_lands_all(tmp_path):
     assert f.returncode == 1, f.stdout + f.stderr
     s, ev, tr = f.summary, f.events, f.truth
     off = run_to_sitl(ev)
-    assert s["status"].startswith("aborted: vehicles 1 and 2 0.3") and "limits.min_separation 0.4 m" in s["status"]
+    # the breach is below the limit: the distance is printed to 3 decimals, so one just under 0.4 m reads
+    # "0.400" (rounded), never more; and it was a breach of this limit by this pair
+    m = re.fullmatch(r"aborted: vehicles 1 and 2 (\d+\.\d{3}) m apart \(limits\.min_separation 0\.4 m\)", s["status"])
+    assert m, s["status"]
+    assert 0.3 < float(m.group(1)) <= 0.4, s["status"]
     assert s["failsafes"][0]["phase"] == "goto_start"
     t_fs = first_t(ev, "failsafe", "apart") + off
     d12 = np.linalg.norm(tr.pos["1"] - tr.pos["2"], axis=1)

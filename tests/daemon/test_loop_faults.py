@@ -13,12 +13,13 @@ import math
 import time
 
 import numpy as np
-import pytest
 
 from daemon_helpers import Sitl
 from failsafe_helpers import assert_all_down, events_of, first_t, fly, prepare, read_tlog, run_to_sitl
 
-pytest.importorskip("motioncapture")
+from conftest import require  # noqa: E402  (tests/conftest.py)
+
+require("motioncapture")  # a required component: missing, the session fails (tests/conftest.py)
 
 TRI = "experiment_triangle_2d"
 FLIGHT = {"duration": 12.0, "hover_time": 1.0}

@@ -2,13 +2,14 @@
 error naming the vehicles, a non-zero exit, and nothing armed (the SITL's truth)."""
 from __future__ import annotations
 
-import pytest
 import yaml
 
 from daemon_helpers import Sitl, free_udp_block, swarm_run
 from failsafe_helpers import Truth, events_of, prepare, read_events
 
-pytest.importorskip("motioncapture")
+from conftest import require  # noqa: E402  (tests/conftest.py)
+
+require("motioncapture")  # a required component: missing, the session fails (tests/conftest.py)
 
 TRI = "experiment_triangle_2d"
 

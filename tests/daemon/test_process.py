@@ -21,7 +21,9 @@ from failsafe_helpers import (
     wait_truth,
 )
 
-pytest.importorskip("motioncapture")
+from conftest import require  # noqa: E402  (tests/conftest.py)
+
+require("motioncapture")  # a required component: missing, the session fails (tests/conftest.py)
 
 TRI = "experiment_triangle_2d"
 SPEED = 6.0

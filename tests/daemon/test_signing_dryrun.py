@@ -9,12 +9,13 @@ import sys
 import textwrap
 
 import numpy as np
-import pytest
 
 from daemon_helpers import ROOT
 from failsafe_helpers import SitlTime, Truth, fly, prepare, read_tlog, start_run, wait_for_event
 
-pytest.importorskip("motioncapture")
+from conftest import require  # noqa: E402  (tests/conftest.py)
+
+require("motioncapture")  # a required component: missing, the session fails (tests/conftest.py)
 
 TRI = "experiment_triangle_2d"
 

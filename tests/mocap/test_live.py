@@ -18,7 +18,9 @@ from swarm.errors import ConfigError, UserError
 from swarm.mocap.live import LiveSource, open_live_source
 from swarm.core.rotations import quat_from_yaw, quat_multiply, quat_conjugate, yaw_of_quat
 
-pytest.importorskip("motioncapture")
+from conftest import require  # noqa: E402  (tests/conftest.py)
+
+require("motioncapture")  # a required component: missing, the session fails (tests/conftest.py)
 
 HOST = "127.0.0.1"
 NAMES = ["cf1", "cf2", "cf3"]

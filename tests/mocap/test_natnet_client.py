@@ -18,7 +18,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import free_port
+from conftest import free_port, require
 from sitl.natnet import (NAT_FRAMEOFDATA, NAT_MODELDEF, NatNetServer, decode_frame, frame_packet,
                          model_def_packet, server_info_packet)
 from swarm.errors import ConfigError, UserError
@@ -263,7 +263,7 @@ def test_agrees_with_libmotioncapture_on_the_same_stream():
     definitions on the socket its NAT_CONNECT came from, which a 'source' server also streams
     frames to, and takes a frame that arrives first for them (then every body is nameless; seen on
     a loaded host; Motive 3.x unicast would do the same, see docs/natnet.md)."""
-    pytest.importorskip("motioncapture")
+    require("motioncapture")
     from swarm.mocap.live import LiveSource
 
     truth = Truth(seed=9)

@@ -185,7 +185,8 @@ class MAVProxy:
         if not os.path.exists(exe):
             import pytest
 
-            pytest.skip("mavproxy.py not installed (pip install --no-deps mavproxy==1.8.75, see .ci/run)")
+            pytest.skip("required component missing: mavproxy (mavproxy.py not installed: pip install --no-deps "
+                        "mavproxy==1.8.75, see .ci/run)")
         state = ["--no-state"] if state_dir is None else [f"--state-basedir={state_dir}", f"--logfile={logfile}"]
         cmd = [sys.executable, exe, f"--master=udpout:127.0.0.1:{port}", *state,
                "--default-modules=param,mode,arm,cmdlong,misc", "--cmd=set param_ftp 0"]

@@ -21,7 +21,9 @@ import time
 import numpy as np
 import pytest
 
-mavsdk = pytest.importorskip("mavsdk", reason="mavsdk (test extra) not installed")
+from conftest import require  # noqa: E402  (tests/conftest.py)
+
+mavsdk = require("mavsdk")  # a required component: missing, the session fails
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityBodyYawspeed  # noqa: E402

@@ -70,8 +70,11 @@ def test_latency_delays_acks_and_telemetry_in_simulated_time():
 
 
 def test_reboot_at_a_configured_time():
+    # everything below is in simulated time except the set-up: three command round trips (milliseconds of
+    # work) must end before the reboot at t = 4 s; at speed 4 that is one wall second, not 0.4 s (speed 10
+    # failed on a busy 2-core machine: "too slow to arm"); marked timing (tests/conftest.py)
     sp = spec(1, reboot_at=(4.0,), reboot_duration=2.0)
-    with sitl(sp, speed=10.0) as sw:
+    with sitl(sp, speed=4.0) as sw:
         g = Gcs(sw, sp.vehicles[0].port)
         g.hb_period = 0.5
         g.connect()
