@@ -9,23 +9,25 @@ from swarm.vehicles.base import Fleet
 
 
 def stop_motors(fleet: Fleet, ks: Sequence[int], timeout: float, *, keepalive: bool = True,
-                on_pass: Callable[[], None] | None = None) -> list[int]:
+                on_pass: Callable[[], None] | None = None, monotonic: Callable[[], float] = time.monotonic,
+                sleep: Callable[[float], object] = time.sleep) -> list[int]:
     """Emergency motor stop of vehicles ``ks``: the stop (and the ground station's keep-alive) every 0.1 s,
-    links read every 10 ms, until each vehicle reported disarmed after the first stop, or ``timeout`` wall
-    seconds passed. Returns the vehicles not confirmed."""
-    first = time.monotonic()
+    links read every 10 ms, until each vehicle reported disarmed after the first stop, or ``timeout``
+    seconds of ``monotonic`` (the event loop's time; ``sleep`` its wait) passed. Returns the vehicles not
+    confirmed."""
+    first = monotonic()
     deadline = first + timeout
     todo = list(ks)
-    while todo and time.monotonic() < deadline:
+    while todo and monotonic() < deadline:
         if keepalive:
             fleet.keepalive()
         for k in todo:
             fleet.estop(k)
-        t_next = time.monotonic() + 0.1
-        while time.monotonic() < t_next:
-            time.sleep(0.01)
-            fleet.pump(None, time.monotonic())
-        todo = [k for k in todo if fleet.armed[k] or not fleet.heard_t[k] >= first or math.isnan(fleet.heard_t[k])]
+        t_next = monotonic() + 0.1
+        while monotonic() < t_next:
+            sleep(0.01)
+            fleet.pump(None, monotonic())
+        todo = [k for k in todo if fleet.armed[k] or not fleet.heard_t[k] >= first]
         if on_pass is not None:
             on_pass()
     return todo
@@ -125,7 +127,7 @@ class Landing:
         """Links only: read every vehicle, send the keep-alive at 1 Hz, nothing else."""
         deadline = self.mono() + timeout
         while True:
-            self.lt.wait(max(0.0, min(deadline - self.mono(), 0.01)))
+            self.lt.wait(max(0.0, min(deadline - self.mono(), 0.01)), mocap=False)
             self.fleet.pump(None, self.mono())
             if self.timers.due("heartbeat", min(1.0, self.clock.wall_interval(1.0))):
                 self.fleet.keepalive()
@@ -136,7 +138,8 @@ class Landing:
     def _estop_all(self, reason: str) -> None:
         """Emergency motor stop of every vehicle, repeated until each reports disarmed (1.5 s at most)."""
         self.event("estop", f"emergency motor stop of all vehicles ({reason})")
-        todo = stop_motors(self.fleet, range(len(self.vehicles)), 1.5, on_pass=self.rec.tlog.flush)
+        todo = stop_motors(self.fleet, range(len(self.vehicles)), 1.5, on_pass=self.rec.tlog.flush, monotonic=self.mono,
+                           sleep=lambda s: self.lt.wait(s, mocap=False))
         if todo:
             self.event("error", f"emergency stop not confirmed by vehicle(s) {', '.join(self.f.ids[k] for k in todo)}")
         else:

@@ -40,6 +40,7 @@ class PollLoopTime:
         self._source = source
         self._timers = Timers(time.monotonic)
         self._poller = None
+        self._links_poller = select.poll()  # without the mocap source (landing on the links alone)
         self._src_poller = select.poll()
         self._src_fd: int | None = None
         self._by_fd: dict[int, int] = {}
@@ -52,8 +53,10 @@ class PollLoopTime:
         if self._poller is None or src_fd != self._src_fd or self._timers.due("poll_set", 1.0):
             self._by_fd = self.fleet.descriptors()
             poller = select.poll()
+            self._links_poller = select.poll()
             for fd in self._by_fd:
                 poller.register(fd, select.POLLIN)
+                self._links_poller.register(fd, select.POLLIN)
             self._src_fd = src_fd
             self._src_poller = select.poll()
             if src_fd is not None:
@@ -62,14 +65,16 @@ class PollLoopTime:
             self._poller = poller
         return self._poller
 
-    def wait(self, timeout: float) -> tuple[list[int] | None, bool]:
+    def wait(self, timeout: float, mocap: bool = True) -> tuple[list[int] | None, bool]:
         poller = self._poll_set()
+        if not mocap:
+            poller = self._links_poller
         try:
             events = poller.poll(max(0.0, timeout) * 1e3)
         except InterruptedError:
             events = []
         by_fd = self._by_fd
-        return [by_fd[fd] for fd, _ in events if fd in by_fd], self.mocap_waiting()
+        return [by_fd[fd] for fd, _ in events if fd in by_fd], mocap and self.mocap_waiting()
 
     def mocap_waiting(self) -> bool:
         return self._src_fd is not None and bool(self._src_poller.poll(0))

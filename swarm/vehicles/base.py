@@ -59,8 +59,9 @@ class LoopTime(Protocol):
         """Seconds (``time.monotonic`` on real links; the simulation's seconds in process)."""
         ...
 
-    def wait(self, timeout: float) -> tuple[list[int] | None, bool]:
-        """Block up to ``timeout`` s for input: (vehicles with data, None = ask all; mocap frame waiting)."""
+    def wait(self, timeout: float, mocap: bool = True) -> tuple[list[int] | None, bool]:
+        """Block up to ``timeout`` s for input: (vehicles with data, None = ask all; mocap frame waiting);
+        ``mocap`` False: a waiting mocap frame does not end the wait (landing on the links alone)."""
         ...
 
     def mocap_waiting(self) -> bool:

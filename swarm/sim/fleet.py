@@ -1,0 +1,407 @@
+"""The flight daemon in one process: the SITL's vehicles without sockets (`InProcessWorld`), behind the
+same `Fleet` interface as real links (`InProcessFleet`), with the loop time, run clock and mocap source
+that go with them.
+
+Every phase and failsafe of `swarm.flight.daemon.FlightDaemon` runs here as it runs over UDP, on the
+same vehicle logic: the SITL's `VehicleBank` (Crazyflie 2.1 dynamics, PID cascade, wind) and its
+protocol-free ArduCopter logic (`sitl.mavlink.copter.Copter`: modes and their refusals, GUID_TIMEOUT, the
+GCS and battery failsafes, the land detector). What the MAVLink face adds over it (bytes, signing,
+telemetry rates, link latency) is not here; the end-to-end tests fly that. Time is simulated: the event
+loop's wait steps the simulation (`InProcessLoop.wait`), so a flight takes as long as its computation.
+
+Faults for tests: `InProcessWorld.link_outage(k, t0, t1)` (nothing in or out of vehicle k: no
+heartbeats either way, so its own GCS failsafe runs), `occlude(k, t0, t1)` (its rigid body unseen),
+and any state of the bank or the copters set directly.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from sitl import frames as sfr
+from sitl import kernels as K
+from sitl.config import EstimatorConfig, PidGains
+from sitl.mavlink.copter import ACCEPTED, GUIDED, LAND, MODE_NAMES, Copter
+from sitl.runner import CONTROL_DT
+from sitl.spec import SitlSpec
+from sitl.vehicles import VehicleBank
+from swarm.mocap.source import PoseFrame
+from swarm.vehicles import base
+from swarm.vehicles.base import FailsafeSettings, Fleet
+from swarm.vehicles.mavlink import ned
+from swarm.vehicles.mavlink.ardupilot import failsafe_parameters
+
+HEARTBEAT_S = 1.0  # s: a vehicle's heartbeat period (ArduCopter: 1 Hz)
+
+
+class InProcessWorld:
+    """A SITL swarm stepped in this process (the `sitl.host.VehicleHost` the copters read)."""
+
+    def __init__(self, spec: SitlSpec, *, mocap_rate: float = 120.0):
+        self.spec = spec
+        n = len(spec.vehicles)
+        gains = PidGains.load(spec.gains, velocity_integral_xy=spec.velocity_integral,
+                              velocity_integral_z=spec.velocity_integral_z)
+        self.bank = VehicleBank(
+            n, airframe=spec.airframe, gains=gains, wind=spec.wind,
+            estimator=EstimatorConfig(pos_noise_std=spec.pos_noise, vel_noise_std=spec.vel_noise,
+                                      vel_bias=np.array([v.velocity_bias for v in spec.vehicles], float)),
+            physics_rate_hz=spec.physics_rate_hz, initial_positions=np.array([v.start for v in spec.vehicles], float),
+            initial_yaw=np.array([v.start_yaw for v in spec.vehicles]), seed=spec.seed,
+        )
+        self.bank.step(1)
+        if spec.battery_remaining < 100.0:
+            cap_c = self.bank.ap[:, K.A_CAP] * 3600.0
+            self.bank.bat[:, K.B_QUSED] = cap_c * (1.0 - spec.battery_remaining / 100.0)
+        self.names = tuple(v.name for v in spec.vehicles)
+        self.bodies = tuple(v.rigid_body for v in spec.vehicles)
+        self.m_ned = sfr.world_to_ned(np.array([v.heading_offset for v in spec.vehicles]))
+        self.euler_ned = np.zeros((n, 3))
+        self.yaw_ned = np.zeros(n)
+        self.yaw_world = np.zeros(n)
+        self._update_attitude()
+        self.events: list[tuple[float, str, str]] = []
+        self.texts: list[tuple[float, str, str]] = []
+        self.copters = [Copter(self, k, name=v.name, start=v.start, heading_offset=v.heading_offset,
+                               params={"SYSID_THISMAV": float(v.sysid), **spec.params},
+                               emulate_gps=spec.emulate_gps, fuse_vision=spec.fuse_vision,
+                               on_text=lambda text, sev, name=v.name: self.texts.append((self.t, name, text)))
+                        for k, v in enumerate(spec.vehicles)]
+        self.boot_t = np.full(n, self.t)
+        self._next_tick = self.t
+        self.mocap_dt = 1.0 / mocap_rate
+        self._next_frame = self.t
+        self.frames: list[PoseFrame] = []
+        self._outages: list[tuple[int, float, float]] = []
+        self._occlusions: list[tuple[int, float, float]] = []
+        self._schedule: list[tuple[float, int, object]] = []
+
+    # ------------------------------------------------------------------ the host interface
+    @property
+    def t(self) -> float:
+        return self.bank.t
+
+    def log_event(self, vehicle: str, text: str) -> None:
+        self.events.append((self.t, vehicle, text))
+
+    def _update_attitude(self) -> None:
+        r = sfr.attitude_ned(self.bank.quat, self.m_ned)
+        self.euler_ned[:] = sfr.euler_zyx(r)
+        self.yaw_ned[:] = self.euler_ned[:, 2]
+        self.yaw_world[:] = self.bank.yaw
+
+    # ------------------------------------------------------------------ faults
+    def link_outage(self, k: int, t0: float, t1: float) -> None:
+        """Nothing reaches vehicle ``k`` or comes from it during [t0, t1) (simulated s)."""
+        self._outages.append((k, t0, t1))
+
+    def link_up(self, k: int) -> bool:
+        t = self.t
+        return not any(j == k and t0 <= t < t1 for j, t0, t1 in self._outages)
+
+    def occlude(self, k: int, t0: float, t1: float) -> None:
+        """Vehicle ``k``'s rigid body is not seen during [t0, t1)."""
+        self._occlusions.append((k, t0, t1))
+
+    def at(self, t: float, action) -> None:
+        """Call ``action()`` once simulated time reaches ``t`` (a test's fault or operator input)."""
+        self._schedule.append((t, len(self._schedule), action))
+        self._schedule.sort(key=lambda e: (e[0], e[1]))
+
+    # ------------------------------------------------------------------ time
+    def advance(self, duration: float, until_frame: bool = False) -> None:
+        """Step the simulation ``duration`` s (at least one physics step): copter ticks at 100 Hz, a mocap
+        frame every 1/mocap_rate s; ``until_frame``: stop early once a frame is out (as a poll returns)."""
+        dt_phys = self.bank.dt
+        t_end = self.t + max(duration, dt_phys)
+        while self.t < t_end - 1e-9:
+            t = self.t
+            while self._schedule and self._schedule[0][0] <= t:
+                self._schedule.pop(0)[2]()
+            if t >= self._next_tick - 1e-9:
+                self._update_attitude()
+                for c in self.copters:
+                    c.tick(t, CONTROL_DT)
+                self._next_tick += CONTROL_DT
+            if t >= self._next_frame - 1e-9:
+                self._frame(t)
+                self._next_frame += self.mocap_dt
+                if until_frame:
+                    return
+            nxt = min(self._next_tick, self._next_frame, t_end)
+            self.bank.step(max(1, int(math.ceil((nxt - t) / dt_phys - 1e-6))))
+
+    def _frame(self, t: float) -> None:
+        valid = np.ones(self.bank.n, bool)
+        for k, t0, t1 in self._occlusions:
+            if t0 <= t < t1:
+                valid[k] = False
+        self.frames.append(PoseFrame.from_arrays(t, self.bodies, self.bank.pos.copy(), self.bank.quat.copy(), valid,
+                                                 received=time.perf_counter()))
+
+
+class InProcessLoop:
+    """The event loop's `LoopTime` on an `InProcessWorld`: its seconds, and a wait that steps it."""
+
+    def __init__(self, world: InProcessWorld):
+        self.world = world
+
+    def monotonic(self) -> float:
+        return self.world.t
+
+    def wait(self, timeout: float, mocap: bool = True) -> tuple[list[int] | None, bool]:
+        """As a poll: returns when a mocap frame comes out (at once if one is waiting and ``mocap``; time
+        still moves on by one physics step, as it does while a real poll returns), or after ``timeout``."""
+        if timeout > 0.0:
+            if mocap and self.world.frames:
+                self.world.advance(0.0)
+            else:
+                self.world.advance(timeout, until_frame=mocap)
+        return None, mocap and bool(self.world.frames)
+
+    def mocap_waiting(self) -> bool:
+        return bool(self.world.frames)
+
+
+class InProcessMocap:
+    """The world's mocap frames (truth, with occlusions), as a live source the daemon polls."""
+
+    def __init__(self, world: InProcessWorld):
+        self.world = world
+
+    def fileno(self) -> None:
+        return None
+
+    def poll(self) -> list[PoseFrame]:
+        frames, self.world.frames = self.world.frames, []
+        return frames
+
+    def maintain(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class InProcessClock:
+    """The run clock on the world's seconds (loop time = simulated time): ready at once, rate 1."""
+
+    kind = "sim"
+    ready = settled = True
+    rate = 1.0
+    last_sample_wall = None
+
+    def __init__(self, world: InProcessWorld):
+        self.world = world
+        self.sim0 = world.t
+
+    def at(self, wall: float) -> float:
+        return wall - self.sim0
+
+    def now(self) -> float:
+        return self.world.t - self.sim0
+
+    def sample(self, sim_s: float, wall: float) -> None:
+        pass
+
+    def wall_interval(self, run_seconds: float) -> float:
+        return run_seconds
+
+
+class InProcessFleet(Fleet):
+    """The world's copters behind the `Fleet` interface, in the order of ``names`` (agent ids). Commands
+    act at once; answers are the copter's own (ArduPilot's MAV_RESULT numbers); a vehicle in a link
+    outage neither hears nor is heard. Frames: each copter's local NED frame (as on MAVLink)."""
+
+    kind = "inprocess"
+    log_name = "session.log"
+
+    def __init__(self, world: InProcessWorld, names: Sequence[str] | None = None):
+        super().__init__(names if names is not None else world.names)
+        self.world = world
+        self._row = [world.names.index(a) for a in self.names]
+        self.copters = [world.copters[i] for i in self._row]
+        self._results: dict[tuple[int, str], int] = {}
+        self._mode_seen: list[tuple[int, bool] | None] = [None] * self.n
+        self._on_event = self._on_time = None
+        self._anchor: list[tuple[np.ndarray, np.ndarray, float] | None] = [None] * self.n
+        self._texts_seen = 0
+        self.sent: list[tuple[float, int, str, np.ndarray]] = []  # (t, k, kind, value): every setpoint
+
+    # ------------------------------------------------------------------ I/O
+    def open(self, log, on_event, on_time) -> None:
+        self._on_event, self._on_time = on_event, on_time
+
+    def mute(self) -> None:
+        self._on_event = self._on_time = None
+
+    def descriptors(self) -> dict[int, int]:
+        return {}
+
+    def pump(self, ks: Iterable[int] | None, wall: float) -> None:
+        w = self.world
+        t = w.t
+        for k in (range(self.n) if ks is None else ks):
+            if not w.link_up(self._row[k]):
+                continue
+            c = self.copters[k]
+            i = self._row[k]
+            beat = w.boot_t[i] + math.floor((t - w.boot_t[i]) / HEARTBEAT_S) * HEARTBEAT_S  # its last heartbeat
+            if not beat <= self.heard_t[k]:
+                self.heard_t[k] = beat
+                mode = (c.mode, c.armed)
+                if self._mode_seen[k] is not None and mode != self._mode_seen[k] and self._on_event is not None:
+                    self._on_event("vehicle", self.names[k], f"mode {MODE_NAMES.get(mode[0], mode[0])}, "
+                                                             f"{'armed' if mode[1] else 'disarmed'}")
+                self._mode_seen[k] = mode
+            self.armed[k] = c.armed
+            self.attitude[k] = w.euler_ned[i]
+            self.voltage[k] = w.bank.battery_voltage[i]
+            self.local_pos[k] = c.local_ned()[0]
+        while self._texts_seen < len(w.texts):
+            _, name, text = w.texts[self._texts_seen]
+            self._texts_seen += 1
+            if self._on_event is not None and name in self.names:
+                self._on_event("statustext", name, text)
+
+    def keepalive(self) -> None:
+        t = self.world.t
+        for k, c in enumerate(self.copters):
+            if self.world.link_up(self._row[k]):
+                c.gcs_heartbeat(t)
+
+    def request_telemetry(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def endpoint(self, k: int) -> str:
+        return f"inprocess:{self.names[k]}"
+
+    def mode_name(self, k: int) -> str | None:
+        m = self.copters[k].mode
+        return str(MODE_NAMES.get(m, m))
+
+    def in_landing_mode(self, k: int) -> bool:
+        return self.copters[k].mode == LAND
+
+    def boot_time(self, k: int) -> float | None:
+        return self.world.t - self.world.boot_t[self._row[k]]
+
+    # ------------------------------------------------------------------ commands
+    def _up(self, k: int) -> bool:
+        return self.world.link_up(self._row[k])
+
+    def command(self, k: int, verb: str, *args: float) -> None:
+        self._results.pop((k, verb), None)
+        if not self._up(k):
+            return
+        c = self.copters[k]
+        if verb == base.GUIDED:
+            res = c.set_mode(GUIDED, "GCS")
+        elif verb == base.ARM:
+            res = c.arm()
+        elif verb == base.TAKEOFF:
+            res = c.takeoff(float(args[0]))
+        else:
+            raise ValueError(f"unknown command verb {verb!r}")
+        self._results[(k, verb)] = int(res)
+        if self._on_event is not None:
+            self._on_event("ack", self.names[k], "", command=verb, result=int(res))
+
+    def command_result(self, k: int, verb: str) -> int | None:
+        return self._results.get((k, verb))
+
+    def land(self, k: int) -> None:
+        if self._up(k):
+            self.copters[k].set_mode(LAND, "GCS")
+
+    def disarm(self, k: int, force: bool = False) -> None:
+        if self._up(k):
+            self.copters[k].disarm(force=force, reason="GCS")
+
+    def estop(self, k: int) -> None:
+        if self._up(k):
+            self.copters[k].disarm(force=True, reason="flight termination")
+
+    # ------------------------------------------------------------------ failsafes
+    def configure_failsafes(self, settings: FailsafeSettings, apply: bool) -> None:
+        if not apply:
+            return
+        want = failsafe_parameters(settings.gcs_timeout, settings.setpoint_timeout, settings.gcs_id)
+        for k, c in enumerate(self.copters):
+            if self._up(k):
+                for name, value in want.items():
+                    c.param_set(name, value)
+
+    def failsafe_report(self, settings: FailsafeSettings) -> list[str] | None:
+        want = failsafe_parameters(settings.gcs_timeout, settings.setpoint_timeout, settings.gcs_id)
+        out = []
+        for k, c in enumerate(self.copters):
+            for n, x in want.items():
+                v = c.param_get(n)
+                if v is None or abs(v - x) > 1e-3:
+                    out.append(f"vehicle {self.names[k]}: {n} = {v if v is None else f'{v:g}'} (need {x:g})")
+        return out
+
+    # ------------------------------------------------------------------ frames (local NED, as on MAVLink)
+    def heading_offset(self, k: int, quat_world: np.ndarray) -> float | None:
+        yaw = self.attitude[k, 2]
+        return None if not math.isfinite(yaw) else ned.heading_offset(float(yaw), ned.yaw_world_of_quat(quat_world))
+
+    def tilt_disagreement_deg(self, k: int, quat_world: np.ndarray, h: float) -> float:
+        _, (roll_m, pitch_m, _) = ned.attitude_ned(quat_world, h)
+        return math.degrees(max(abs(roll_m - self.attitude[k, 0]), abs(pitch_m - self.attitude[k, 1])))
+
+    def heading_world(self, h: np.ndarray) -> np.ndarray:
+        return ned.yaw_world_of_ned(self.attitude[:, 2], h)
+
+    def command_frames(self, h: np.ndarray) -> np.ndarray:
+        return np.stack([ned.world_to_ned(float(x)) for x in np.asarray(h, float).reshape(-1)])
+
+    # ------------------------------------------------------------------ setpoints
+    def send_velocities(self, idx: np.ndarray, v_cmd: np.ndarray, yaw_hold: np.ndarray) -> None:
+        for r, k in enumerate(idx):
+            self.send_velocity(int(k), v_cmd[r], float(yaw_hold[r]))
+
+    def send_velocity(self, k: int, v_cmd: np.ndarray, yaw_hold: float) -> None:
+        self.sent.append((self.world.t, k, "velocity", np.array(v_cmd, float)))
+        if self._up(k):
+            self.copters[k].set_velocity_target(np.asarray(v_cmd, float), yaw_hold)
+
+    def send_position(self, k: int, p_own: np.ndarray, yaw_hold: float) -> None:
+        self.sent.append((self.world.t, k, "position", np.array(p_own, float)))
+        if self._up(k):
+            self.copters[k].set_position_target(np.asarray(p_own, float), yaw_hold)
+
+    # ------------------------------------------------------------------ poses to the vehicles
+    def anchor(self, k: int, h: float, pos_world: np.ndarray) -> bool:
+        lp = self.local_pos[k]
+        if not np.all(np.isfinite(lp)):
+            return False
+        M = ned.world_to_ned(h)
+        self._anchor[k] = (M, pos_world - M.T @ lp, h)
+        return True
+
+    def relay_pose(self, k: int, t: float, pos_world: np.ndarray, quat_world: np.ndarray, kind: str) -> None:
+        a = self._anchor[k]
+        if a is not None and self._up(k):
+            M, origin, _ = a
+            self.copters[k].fuse_fix(M @ (pos_world - origin), self.world.t)
+
+
+def in_process(spec: SitlSpec, names: Sequence[str] | None = None, *, mocap_rate: float = 120.0) -> dict:
+    """The keyword arguments that fly a `FlightDaemon` on ``spec``'s vehicles in this process:
+    ``FlightDaemon(scenario, out, **in_process(spec))``; the world is under the key ``world`` of the
+    returned dict's ``fleet``."""
+    world = InProcessWorld(spec, mocap_rate=mocap_rate)
+    return dict(fleet=InProcessFleet(world, names), loop_time=InProcessLoop(world), clock=InProcessClock(world),
+                mocap_source=InProcessMocap(world))
+
+
+__all__ = ["ACCEPTED", "InProcessClock", "InProcessFleet", "InProcessLoop", "InProcessMocap", "InProcessWorld",
+           "in_process"]
