@@ -33,16 +33,15 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("swarm", "sitl")
 MAX_LINES = 700
 
-#: Modules still over MAX_LINES, being split (the lead empties this set; swarm/flight/daemon.py,
-#: split into swarm/flight/*, has already left it).
-KNOWN_LONG = {
-    "sitl/mavlink_face.py",
-    "sitl/natnet.py",
-}
+#: Modules allowed over MAX_LINES: none (swarm/flight/daemon.py, sitl/mavlink_face.py and sitl/natnet.py
+#: were split).
+KNOWN_LONG: set[str] = set()
 
-#: Where swarm/ may import sitl besides swarm/sim/ and swarm/commands/: TEMPORARY, until the SITL
-#: engineer's move of the `sitl` section and wind parsing to the sitl side (deployment: SitlSpec,
-#: signing_key_from_text; simulation: sitl_params' Airframe/PidGains and the wind's WindConfig).
+#: Where swarm/ may import sitl besides swarm/sim/ and swarm/commands/: the two parsers of the simulator's
+#: own sections, `sitl:` (deployment.build_sitl_spec -> sitl.yaml_spec) and `simulation.quadrotor`
+#: (simulation: airframe/gains files, the one wind parser), inside those functions only, so that the
+#: simulator's schema (sitl's) validates them when a file is read (`swarm check` catches their errors
+#: offline) while a deployment without those sections never imports sitl (docs/architecture.md).
 SITL_IMPORT_ALLOWED = {
     "swarm/config/deployment.py",
     "swarm/config/simulation.py",
@@ -263,3 +262,17 @@ def test_the_checker_reads_function_level_imports_but_not_type_checking_ones(tmp
     assert got == {"typing", "pkg.c", "pkg.d"}
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c", "a"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_the_flight_logic_and_a_hardware_deployment_import_neither_pymavlink_nor_sitl():
+    """At run time, not only in the source: importing the daemon and loading the hardware example loads no
+    protocol library (the fleet's backend is imported when a fleet is made) and nothing of the SITL."""
+    import subprocess
+    import sys
+
+    code = ("import sys; import swarm.flight.daemon; from swarm.config.scenario import load_scenario; "
+            "load_scenario('configs/hardware/optitrack_lab_wifi.yaml'); "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'pymavlink', 'sitl'}))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout
