@@ -111,11 +111,13 @@ def main() -> None:
     ap.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                     help="flight.realtime_priority for the daemon (SCHED_FIFO; needs root or CAP_SYS_NICE)")
     a = ap.parse_args()
-    print(f"{'mocap':>9} {'vehicles':>8} {'frames':>7} {'p50 ms':>8} {'p99 ms':>8} {'UDP p50':>8} {'UDP p99':>8} {'CPU ms/frame':>13}  status")
+    print(f"{'mocap':>9} {'vehicles':>8} {'frames':>7} {'p50 ms':>8} {'p99 ms':>8} {'UDP p50':>8} {'UDP p99':>8} "
+          f"{'CPU ms/frame':>13}  status")
     for mocap, n in [(m, n) for m in a.mocap for n in a.sizes]:
         r = run_one(n, a.duration, a.speed, mocap, a.realtime, a.sitl_sched)
         fmt = lambda x: f"{x:8.3f}" if x is not None else "       -"  # noqa: E731
-        print(f"{mocap:>9} {r['n']:>8} {r['frames']:>7} {fmt(r['p50'])} {fmt(r['p99'])} {fmt(r['udp_p50'])} {fmt(r['udp_p99'])} "
+        print(f"{mocap:>9} {r['n']:>8} {r['frames']:>7} {fmt(r['p50'])} {fmt(r['p99'])} "
+              f"{fmt(r['udp_p50'])} {fmt(r['udp_p99'])} "
               f"{r['cpu_ms']:13.3f}  {r['status']} (SITL at {r['rate']:.2f}x)", flush=True)
 
 

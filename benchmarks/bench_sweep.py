@@ -44,7 +44,8 @@ def main() -> None:
             counts = run_sweep(sweep, tmp / f"out{w}", workers=w, progress=False)
             el = time.perf_counter() - t0
             assert counts["failed"] == 0 and counts["ran"] == a.runs
-            print(f"  {w} worker(s): {el:6.2f} s wall, {a.runs / el:5.2f} runs/s, {a.runs * 40 / el:6.1f} simulated s per s")
+            print(f"  {w} worker(s): {el:6.2f} s wall, {a.runs / el:5.2f} runs/s, "
+                  f"{a.runs * 40 / el:6.1f} simulated s per s")
 
 
 if __name__ == "__main__":

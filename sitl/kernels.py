@@ -239,7 +239,8 @@ def wind_update(t, dt, vel, wind_mean, ts, wp, sigma, length, noise_row_block, g
 @njit(cache=True)
 def wind_only_run(n_steps, k0, dt, vel, wind_mean, ts, wp, sigma, length, noise, g_t0, g_dur, g_amp, g_shape,
                   g_mask, out):
-    """Advance only the wind for ``n_steps`` and record it into ``out`` (n_steps, n, 3); used by :class:`sitl.wind.WindField`."""
+    ("""Advance only the wind for ``n_steps`` and record it into ``out`` (n_steps, n, 3); """
+     """used by :class:`sitl.wind.WindField`.""")
     n = vel.shape[0]
     w = np.zeros((n, 3))
     for s in range(n_steps):
@@ -462,7 +463,8 @@ def position_tick(i, dt, gp, cs, est, mode, pos_sp, vel_sp, roll, pitch, yaw, om
 
 @njit(cache=True)
 def attitude_tick(i, dt, ap, gp, cs, est, mode, yaw_mode, yaw_sp, yaw_rate_sp, roll, pitch, yaw, omega, mcmd):
-    """Firmware attitude + rate PID (500 Hz), legacy quad-X power distribution with upper cap -> motor thrust commands (N)."""
+    ("""Firmware attitude + rate PID (500 Hz), legacy quad-X power distribution with upper cap -> """
+     """motor thrust commands (N).""")
     if mode[i] == MODE_OFF or cs[i, C_THRUST] <= 0.0:
         _reset_controller(cs, i, est, roll, pitch, yaw, omega)
         cs[i, C_ATT_DES + 2] = yaw

@@ -108,7 +108,8 @@ def pytest_sessionfinish(session, exitstatus):
 
 def pytest_terminal_summary(terminalreporter):
     for line, nodes in _bad_skips.items():
-        terminalreporter.write_line(f"FAILED (skip guard) {line} [{len(nodes)}: {nodes[0]}{' ...' if len(nodes) > 1 else ''}]",
+        terminalreporter.write_line(f"FAILED (skip guard) {line} "
+                                    f"[{len(nodes)}: {nodes[0]}{' ...' if len(nodes) > 1 else ''}]",
                                     red=True, bold=True)
 
 

@@ -10,7 +10,8 @@ inside functions (a function-level import is a dependency too; it only runs late
 * swarm/ imports sitl only from swarm/sim/ (the quadrotor model) and swarm/commands/ (`swarm sitl`, demo).
 
 Imports under ``if TYPE_CHECKING:`` are not edges: they never run (a mixin's annotation of its host
-class, e.g. swarm.flight.failsafes naming FlightDaemon). An edge goes to the most specific project module named: ``from swarm.config import flight`` is an edge
+class, e.g. swarm.flight.failsafes naming FlightDaemon). An edge goes to the most specific project module named: \
+``from swarm.config import flight`` is an edge
 to swarm.config.flight, ``from swarm.errors import ConfigError`` one to swarm.errors. A submodule's
 import does not add an edge to its parent package's ``__init__`` (Python runs it first, but an
 ``__init__`` that re-exports its submodules would otherwise always be a cycle).

@@ -70,7 +70,8 @@ def test_shipped_deployments_validate(name):
 
 @pytest.mark.parametrize("mocap, where", [
     ("{type: natnet, hostnme: 10.0.0.2}", "mocap.hostnme: unknown key for type natnet"),
-    ("{type: optitrack, hostname: 10.0.0.2, multicast: 239.255.42.99}", "mocap.multicast: unknown key for type optitrack"),
+    ("{type: optitrack, hostname: 10.0.0.2, multicast: 239.255.42.99}",
+     "mocap.multicast: unknown key for type optitrack"),
     ("{type: vicon, port_command: 1510}", "mocap.port_command: unknown key for type vicon"),
 ])
 def test_a_live_mocap_key_the_source_does_not_take_is_caught_offline(tmp_path, mocap, where):

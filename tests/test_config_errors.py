@@ -103,10 +103,14 @@ CASES = [
         {"formation__desired": {"distances": {"1-2": 1, "1-3": 1, "1-4": 1, "2-3": 1, "2-4": 1, "3-4": 5}}},
         "no configuration in R^3 realises these distances",
     ),
-    ("mocap unknown type", {"mocap": {"type": "kinect", "bodies": {1: "a", 2: "b", 3: "c", 4: "d"}}}, "mocap.type: unknown type 'kinect'"),
-    ("mocap missing body", {"mocap": {"type": "motive_csv", "bodies": {1: "a", 2: "b", 3: "c"}}}, "no rigid body for agent(s) 4"),
-    ("mocap shared body", {"mocap": {"type": "motive_csv", "bodies": {1: "a", 2: "a", 3: "c", 4: "d"}}}, "two agents share one rigid body"),
-    ("mocap file key", {"mocap": {"type": "motive_csv", "hostname": "x", "bodies": {1: "a", 2: "b", 3: "c", 4: "d"}}}, "mocap: unknown key(s) hostname"),
+    ("mocap unknown type", {"mocap": {"type": "kinect", "bodies": {1: "a", 2: "b", 3: "c", 4: "d"}}},
+     "mocap.type: unknown type 'kinect'"),
+    ("mocap missing body", {"mocap": {"type": "motive_csv", "bodies": {1: "a", 2: "b", 3: "c"}}},
+     "no rigid body for agent(s) 4"),
+    ("mocap shared body", {"mocap": {"type": "motive_csv", "bodies": {1: "a", 2: "a", 3: "c", 4: "d"}}},
+     "two agents share one rigid body"),
+    ("mocap file key", {"mocap": {"type": "motive_csv", "hostname": "x", "bodies": {1: "a", 2: "b", 3: "c", 4: "d"}}},
+     "mocap: unknown key(s) hostname"),
     ("shape and distances", {"formation__desired__distances": {"1-2": 1}}, "exactly one of shape or distances"),
 ]
 
@@ -128,7 +132,8 @@ def test_baselines_are_allowed(tmp_path, capsys):
 
 
 def test_2d_leader_velocity_must_be_horizontal(tmp_path, capsys, paper_dir):
-    text = (paper_dir / "fig4_hexagon_2d.yaml").read_text().replace("velocity: [0.1, 0.1, 0.0]", "velocity: [0.1, 0.1, 0.2]")
+    text = (paper_dir / "fig4_hexagon_2d.yaml").read_text().replace("velocity: [0.1, 0.1, 0.0]",
+                                                                    "velocity: [0.1, 0.1, 0.2]")
     p = tmp_path / "hex.yaml"
     p.write_text(text)
     code, err = _check(p, capsys)

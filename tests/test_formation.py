@@ -42,7 +42,8 @@ def test_rigidity_matrix_is_the_jacobian_of_f(d):
     for c in range(n * d):
         dp = np.zeros(n * d)
         dp[c] = h
-        fd[:, c] = (f_of_positions(p + dp.reshape(n, d), edges, rho) - f_of_positions(p - dp.reshape(n, d), edges, rho)) / (2 * h)
+        fd[:, c] = (f_of_positions(p + dp.reshape(n, d), edges, rho)
+                    - f_of_positions(p - dp.reshape(n, d), edges, rho)) / (2 * h)
     assert np.allclose(r, fd, atol=1e-7)
 
 
@@ -236,7 +237,8 @@ def test_elevation_angles_closed_forms():
     l = 2 r_c (the paper's upper end, pi / 3) and 2 arcsin(1/4) at l = 4 r_c."""
     from swarm.core.formation import elevation_angles
 
-    np.testing.assert_allclose(elevation_angles(np.array([0.15, 0.3]), 0.15, 2), [np.pi / 4, np.arctan(0.5)], rtol=1e-12)
+    np.testing.assert_allclose(elevation_angles(np.array([0.15, 0.3]), 0.15, 2), [np.pi / 4, np.arctan(0.5)],
+                               rtol=1e-12)
     np.testing.assert_allclose(elevation_angles(np.array([0.2, 0.4]), 0.1, 3), [np.pi / 3, 2 * np.arcsin(0.25)],
                                rtol=1e-12)
     rep = rigidity_report(_formation(REGULAR_K4, complete_edges(4), rho=0.5))  # unit edges, l = 2 r_c

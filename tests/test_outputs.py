@@ -33,7 +33,9 @@ def test_simulate_writes_the_contracted_columns(tmp_path, paper_dir, capsys):
     col = {h: data[:, k] for k, h in enumerate(header)}
     for i, j in edges:
         l = np.hypot(col[f"p{j}_x"] - col[f"p{i}_x"], col[f"p{j}_y"] - col[f"p{i}_y"])
-        assert np.allclose(col[f"err_{i}_{j}"], l / 0.15 - 1.0 / 0.15 * (np.sqrt(3) if (i, j) in [(2, 4), (2, 6)] else 2.0 if (i, j) == (2, 5) else 1.0), atol=1e-8)
+        assert np.allclose(col[f"err_{i}_{j}"],
+                           l / 0.15 - 1.0 / 0.15 * (np.sqrt(3) if (i, j) in [(2, 4), (2, 6)]
+                                                    else 2.0 if (i, j) == (2, 5) else 1.0), atol=1e-8)
     summary = json.loads((out / "summary.json").read_text())
     errs = data[:, [header.index(f"err_{i}_{j}") for i, j in edges]]
     norm = np.linalg.norm(errs, axis=1)

@@ -162,7 +162,8 @@ def test_version_has_one_source_and_swarm_version_prints_it(capsys):
 def test_metadata_is_complete():
     p = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     assert p["license"] == "MIT" and p["license-files"] == ["LICENSE"]
-    assert "MIT License" in (ROOT / "LICENSE").read_text() and "ftiss-swarm developers" in (ROOT / "LICENSE").read_text()
+    assert ("MIT License" in (ROOT / "LICENSE").read_text()
+            and "ftiss-swarm developers" in (ROOT / "LICENSE").read_text())
     assert p["requires-python"] == ">=3.11"
     assert {"Homepage", "Source", "Issues", "Documentation"} <= set(p["urls"])
     assert any(c.startswith("Programming Language :: Python :: 3.11") for c in p["classifiers"])

@@ -21,7 +21,8 @@ def _run(paper_dir, name, **control):
 def _total_local(s, r):
     """Q_i^T (w_i - v*) per follower: the total constant disturbance in i's frame (Theorem 3)."""
     v = s.leader_velocity(float(r.t[-1]))
-    return np.array([quat_to_matrix(r.local_frames[i]).T @ (s.simulation.disturbance[i] - v) for i in s.formation.followers])
+    return np.array([quat_to_matrix(r.local_frames[i]).T @ (s.simulation.disturbance[i] - v)
+                     for i in s.formation.followers])
 
 
 @pytest.mark.parametrize("name", ["fig3_tetrahedron_3d", "fig4_hexagon_2d", "experiment_triangle_2d"])

@@ -150,8 +150,8 @@ def test_2d_experiment_holds_altitude_and_the_leaders_fly_their_plan(paper_dir):
     q = simulate_quadrotor(s, progress=False)
     lead = s.formation.leaders
     plan = np.array([s.simulation.initial[lead] + leader_displacement(s, t) for t in q.t])
-    # leaders: the daemon's PI on the plan plus feed-forward (swarm.flight.setpoints.track); at each turn the velocity loop needs ~0.3 s, so the
-    # lag is about 0.3 s x 0.05 m/s = 1.5 cm (measured 1.6 cm max); 3 cm allowed
+    # leaders: the daemon's PI on the plan plus feed-forward (swarm.flight.setpoints.track); at each turn the
+    # velocity loop needs ~0.3 s, so the lag is about 0.3 s x 0.05 m/s = 1.5 cm (measured 1.6 cm max); 3 cm allowed
     assert np.linalg.norm(q.positions[:, lead] - plan, axis=2).max() < 0.03
     # altitude: the law has no z in 2D; the altitude loop holds every vehicle's start (measured 5 mm)
     assert np.abs(q.positions[:, :, 2] - s.simulation.initial[:, 2]).max() < 0.02
@@ -242,21 +242,27 @@ SIM = {
     ({"quadrotor": {"floor": 0.0}}, r"simulation\.initial\.1: starts at z = 0 m, not above the floor"),
     ({"quadrotor": {"floor": "low"}}, r"simulation\.quadrotor\.floor: expected a number"),
     ({"quadrotor": {"settle_time": -1}}, r"simulation\.quadrotor\.settle_time: must be >= 0"),
-    ({"quadrotor": {"airframe": "crazyflie99"}}, r"simulation\.quadrotor\.airframe: no airframe/controller file 'crazyflie99'"),
+    ({"quadrotor": {"airframe": "crazyflie99"}},
+     r"simulation\.quadrotor\.airframe: no airframe/controller file 'crazyflie99'"),
     ({"quadrotor": {"gains": 3}}, r"simulation\.quadrotor\.gains: expected a name in sitl/airframes/ or a YAML path"),
     ({"quadrotor": {"velocity_integral": "yes"}}, r"simulation\.quadrotor\.velocity_integral: expected true, false or"),
-    ({"quadrotor": {"velocity_integral": {"x": True}}}, r"simulation\.quadrotor\.velocity_integral: unknown key\(s\) x"),
-    ({"quadrotor": {"velocity_integral": {"z": 1}}}, r"simulation\.quadrotor\.velocity_integral\.z: expected true or false"),
+    ({"quadrotor": {"velocity_integral": {"x": True}}},
+     r"simulation\.quadrotor\.velocity_integral: unknown key\(s\) x"),
+    ({"quadrotor": {"velocity_integral": {"z": 1}}},
+     r"simulation\.quadrotor\.velocity_integral\.z: expected true or false"),
     ({"quadrotor": {"leader_kp": -2}}, r"simulation\.quadrotor\.leader_kp: must be > 0"),
     ({"quadrotor": {"altitude_kp": 0}}, r"simulation\.quadrotor\.altitude_kp: must be > 0"),
     ({"quadrotor": {"position_noise": -0.1}}, r"simulation\.quadrotor\.position_noise: must be >= 0"),
     ({"quadrotor": {"seed": -1}}, r"simulation\.quadrotor\.seed: expected a non-negative integer"),
     ({"quadrotor": {"rate": 100}}, r"simulation\.quadrotor: unknown key\(s\) rate \(allowed: airframe, altitude_kp"),
     ({"quadrotor": {"wind": {"mean": [1, 0]}}}, r"simulation\.quadrotor\.wind\.mean: expected a list of 3 numbers"),
-    ({"quadrotor": {"wind": {"sigma": [0.1, -0.1, 0]}}}, r"simulation\.quadrotor\.wind\.sigma: standard deviations must be >= 0"),
-    ({"quadrotor": {"wind": {"length_scales": [1, 0, 1]}}}, r"simulation\.quadrotor\.wind\.length_scales: Dryden length scales must be > 0"),
+    ({"quadrotor": {"wind": {"sigma": [0.1, -0.1, 0]}}},
+     r"simulation\.quadrotor\.wind\.sigma: standard deviations must be >= 0"),
+    ({"quadrotor": {"wind": {"length_scales": [1, 0, 1]}}},
+     r"simulation\.quadrotor\.wind\.length_scales: Dryden length scales must be > 0"),
     ({"quadrotor": {"wind": {"airspeed_floor": 0}}}, r"simulation\.quadrotor\.wind\.airspeed_floor: must be > 0"),
-    ({"quadrotor": {"wind": {"per_vehicle": "no"}}}, r"simulation\.quadrotor\.wind\.per_vehicle: expected true or false"),
+    ({"quadrotor": {"wind": {"per_vehicle": "no"}}},
+     r"simulation\.quadrotor\.wind\.per_vehicle: expected true or false"),
     ({"quadrotor": {"wind": {"gusts": [{"t0": 1, "duration": 0, "amplitude": [1, 0, 0]}]}}},
      r"simulation\.quadrotor\.wind\.gusts\[0\]\.duration: must be > 0"),
     ({"quadrotor": {"wind": {"gusts": [{"t0": 1, "duration": 1, "amplitude": [1, 0, 0], "agents": [7]}]}}},

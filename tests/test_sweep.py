@@ -103,9 +103,11 @@ def test_run_ids_are_deterministic_and_parameter_bound(tmp_path):
     assert len({r.run_id for r in a.runs}) == 3
     more = load_sweep(_write(tmp_path, {"random": {"n": 5, "seed": 2, "disturbance_magnitude": {"uniform": [0.5, 2]}}}))
     assert [r.run_id for r in more.runs[:3]] == [r.run_id for r in a.runs]  # more draws keep the earlier ones
-    other = load_sweep(_write(tmp_path, {"random": {"n": 3, "seed": 3, "disturbance_magnitude": {"uniform": [0.5, 2]}}}))
+    other = load_sweep(_write(tmp_path, {"random": {"n": 3, "seed": 3,
+                                                    "disturbance_magnitude": {"uniform": [0.5, 2]}}}))
     assert not {r.run_id for r in other.runs} & {r.run_id for r in a.runs}
-    longer = load_sweep(_write(tmp_path, {"duration": 3.0, "random": {"n": 3, "seed": 2, "disturbance_magnitude": {"uniform": [0.5, 2]}}}))
+    longer = load_sweep(_write(tmp_path, {"duration": 3.0, "random": {"n": 3, "seed": 2,
+                                                                      "disturbance_magnitude": {"uniform": [0.5, 2]}}}))
     assert not {r.run_id for r in longer.runs} & {r.run_id for r in a.runs}
 
 

@@ -109,7 +109,8 @@ def geodetic(v: "FaceView", p_ned: np.ndarray) -> tuple[int, int, int]:
 def _heartbeat(v: "FaceView", t: float):
     M = mavlink
     c = v.copter
-    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    base = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
     if c.mode in GUIDED_FLAG_MODES:
         base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
     if c.armed:

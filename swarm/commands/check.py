@@ -71,7 +71,8 @@ def run(args) -> int:
     f = s.formation
     rep = rigidity_report(f)
     print(f"{s.name}: ok")
-    print(f"  agents n = {rep.n} ({len(f.leaders)} leaders, {len(f.followers)} followers), edges m = {rep.m}, d = {rep.d}")
+    print(f"  agents n = {rep.n} ({len(f.leaders)} leaders, {len(f.followers)} followers), "
+          f"edges m = {rep.m}, d = {rep.d}")
     print(f"  rank R_E = {rep.rank} (Lemma 1 needs {rep.rank_required}): infinitesimally elevation-angle rigid")
     print(f"  lambda_min^+(R_E M_bar R_E^T) = {rep.lambda_min_plus:.6g}")
     if rep.redundant_edges > 0:
@@ -91,7 +92,8 @@ def run(args) -> int:
     if "limits" in sec:
         lim = sec["limits"]
         print(f"  limits: {lim.max_horizontal_speed:g} m/s horizontal, {lim.max_vertical_speed:g} m/s vertical, "
-              f"geofence {lim.geofence_min.tolist()} .. {lim.geofence_max.tolist()}, separation >= {lim.min_separation:g} m")
+              f"geofence {lim.geofence_min.tolist()} .. {lim.geofence_max.tolist()}, "
+              f"separation >= {lim.min_separation:g} m")
     if "signing" in sec:
         print(f"  signing: key from {next(iter(sec['signing'].redacted().items()))[1]}")
     return 0

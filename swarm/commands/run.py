@@ -31,7 +31,8 @@ def run(args) -> int:
     if "vehicles" not in s.sections or "mocap" not in s.sections:
         raise UserError(f"{args.deployment}: a deployment needs vehicles and mocap sections (see docs/config.md)")
     if s.sections["mocap"].type in (None, "motive_csv", "recording"):
-        raise UserError(f"{args.deployment}: mocap.type must be a live source (optitrack, natnet, vicon, qualisys, vrpn, mock)")
+        raise UserError(f"{args.deployment}: mocap.type must be a live source "
+                        "(optitrack, natnet, vicon, qualisys, vrpn, mock)")
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration must be > 0, got {args.duration}")
     key = s.sections["signing"].key() if "signing" in s.sections else None
@@ -42,6 +43,7 @@ def run(args) -> int:
     print(f"status: {summary['status']}")
     if summary.get("error_norm_final") is not None and summary.get("latency_ms"):
         print(f"formation error norm: {summary['error_norm_initial']:.4f} -> {summary['error_norm_final']:.4f} "
-              f"(settled mean {summary['error_norm_settled_mean']:.4f}); latency p50 {summary['latency_ms']['p50']:.3f} ms, "
+              f"(settled mean {summary['error_norm_settled_mean']:.4f}); "
+              f"latency p50 {summary['latency_ms']['p50']:.3f} ms, "
               f"p99 {summary['latency_ms']['p99']:.3f} ms")
     return 0 if summary["status"] == "ok" else 1

@@ -114,7 +114,8 @@ def parse_vehicles(obj: Any, ctx: Ctx, top: dict[str, Any]) -> dict[str, Vehicle
         w = f"vehicles.{a}"
         if ids is not None and a not in ids:
             raise ctx.fail(w, f"unknown agent {a} (agents: {', '.join(ids)})")
-        d = check_keys(ctx, w, v, {"sysid", "mavlink", "rigid_body"}, {"compid", "baud", "body_rotation", "heading_offset_deg"})
+        d = check_keys(ctx, w, v, {"sysid", "mavlink", "rigid_body"},
+                       {"compid", "baud", "body_rotation", "heading_offset_deg"})
         sysid = int_in(ctx, f"{w}.sysid", d["sysid"], 1, 254)
         compid = int_in(ctx, f"{w}.compid", d.get("compid", 1), 1, 255)
         ep = parse_endpoint(ctx, f"{w}.mavlink", d["mavlink"])

@@ -87,7 +87,8 @@ def parse_flight(obj: Any, ctx: Ctx, top: dict[str, Any]) -> FlightConfig:
     if kw.get("hover_time", 0) < 0:
         raise ctx.fail("flight.hover_time", "must be >= 0")
     if "setpoint_rate" in kw and kw["setpoint_rate"] < 10:
-        raise ctx.fail("flight.setpoint_rate", f"must be >= 10 Hz (the vehicles' timeout needs it), got {kw['setpoint_rate']:g}")
+        raise ctx.fail("flight.setpoint_rate",
+                       f"must be >= 10 Hz (the vehicles' timeout needs it), got {kw['setpoint_rate']:g}")
     if "altitude" in d and d["altitude"] is not None:
         kw["altitude"] = positive(ctx, "flight.altitude", d["altitude"])
     if "takeoff" in d:

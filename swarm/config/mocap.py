@@ -36,7 +36,8 @@ def parse_mocap(obj: Any, ctx: Ctx, top: dict[str, Any]) -> MocapConfig:
         raise ctx.fail("mocap.type", f"unknown type {kind!r} (known: {', '.join(LIVE_MOCAP_TYPES + FILE_MOCAP_TYPES)})")
     extra = set(m) - MOCAP_COMMON_KEYS
     if extra and kind not in LIVE_MOCAP_TYPES:
-        raise ctx.fail("mocap", f"unknown key(s) {', '.join(sorted(extra))} (allowed: {', '.join(sorted(MOCAP_COMMON_KEYS))})")
+        raise ctx.fail("mocap", f"unknown key(s) {', '.join(sorted(extra))} "
+                                f"(allowed: {', '.join(sorted(MOCAP_COMMON_KEYS))})")
     if extra and kind in LIVE_MOCAP_TYPES:  # the client's own keys, checked here so `swarm check` sees a typo
         known = _live_client_keys(kind)
         for key in sorted(extra - known):

@@ -366,8 +366,8 @@ class FlightDaemon(Steering, FormationPhase, Landing, StatusReport):
             if self._last_frame_wall is None or self.mono() - self._last_frame_wall > period:
                 if self.timers.due("keepalive", period):
                     self._resend()
-        if self.relay.enabled and not self.dry_run and self.timers.due("relay",
-                                                                        self.clock.wall_interval(1.0 / self.relay.rate)):
+        if self.relay.enabled and not self.dry_run and self.timers.due(
+                "relay", self.clock.wall_interval(1.0 / self.relay.rate)):
             self._relay_mocap()
         if self.show_status and self.timers.due("status", 0.5):
             self._print_status(now)
@@ -430,7 +430,8 @@ class FlightDaemon(Steering, FormationPhase, Landing, StatusReport):
             self._pump(0.05)
             if np.all(self.now() - self.seen < self.lim.mocap_timeout) and self.frames > 10:
                 break
-        stale = [f"{v.agent} ({v.body})" for v in self.vehicles if not self.now() - self.seen[v.k] < self.lim.mocap_timeout]
+        stale = [f"{v.agent} ({v.body})" for v in self.vehicles
+                 if not self.now() - self.seen[v.k] < self.lim.mocap_timeout]
         if stale:
             raise UserError(f"mocap does not see rigid body(ies) {', '.join(stale)} with a fresh, sane pose")
         for v in self.vehicles:
@@ -596,7 +597,8 @@ class FlightDaemon(Steering, FormationPhase, Landing, StatusReport):
         if np.any(self.targets < lo) or np.any(self.targets > hi):
             raise Abort("a start position lies outside limits.geofence")
         self._integ[:] = 0.0
-        self.event("phase", "goto_start", targets={a: self.targets[k].round(3).tolist() for k, a in enumerate(self.f.ids)})
+        self.event("phase", "goto_start",
+                   targets={a: self.targets[k].round(3).tolist() for k, a in enumerate(self.f.ids)})
         t_end = self.now() + self.fc.start_timeout
         good_since = None
         while self.now() < t_end:

@@ -12,7 +12,8 @@ The client library runs in a child Python process, never in this one, because of
 The child writes one binary record per frame on a private pipe (the library's own chatter on stdout
 is moved to stderr); the parent decodes it with ``np.frombuffer`` and one compiled loop
 (:func:`_decode_rows`) into a stacked :class:`~swarm.mocap.source.PoseFrame` (read it with
-``frame.arrays(names)``), so no Python loop over bodies runs in the ground station per frame. Frame time ``PoseFrame.t`` is the
+``frame.arrays(names)``), so no Python loop over bodies runs in the ground station per frame. \
+Frame time ``PoseFrame.t`` is the
 arrival time (``time.monotonic()`` in the child right after ``waitForNextFrame()``, system-wide on
 Linux) since the bindings expose no frame timestamp and no frame number.
 

@@ -247,7 +247,8 @@ def parse_motive_rows(
     elif meta.get("Length Units"):
         unit = axes.unit_key(meta["Length Units"])
         if unit is None:
-            raise ConfigError(f"{source}: unsupported Length Units {meta['Length Units']!r} (need Meters, Centimeters or Millimeters)")
+            raise ConfigError(f"{source}: unsupported Length Units {meta['Length Units']!r} "
+                              "(need Meters, Centimeters or Millimeters)")
     else:
         raise ConfigError(f"{source}: header has no 'Length Units'; set units to m or mm")
 
@@ -275,7 +276,8 @@ def parse_motive_rows(
         try:
             frames[k] = int(cell)
         except ValueError:
-            raise ConfigError(f"{source}: row {row_no[k] + 1}, column {frame_col + 1}: frame number {cell!r} is not an integer") from None
+            raise ConfigError(f"{source}: row {row_no[k] + 1}, column {frame_col + 1}: "
+                              f"frame number {cell!r} is not an integer") from None
     times = _floats(data, time_col, data_idx, source)
     if np.isnan(times).any():
         k = int(np.flatnonzero(np.isnan(times))[0])

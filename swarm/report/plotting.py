@@ -109,7 +109,8 @@ def plot_run(run_dir: Path) -> list[Path]:
     ax.legend(ncol=3, fontsize=7)
     out.append(_save(fig, run_dir / "errors.png"))
 
-    for prefix, label, fname in (("what_", "w_hat (m/s, own frame)", "estimates.png"), ("u_", "u (m/s, own frame)", "commands.png")):
+    for prefix, label, fname in (("what_", "w_hat (m/s, own frame)", "estimates.png"),
+                                 ("u_", "u (m/s, own frame)", "commands.png")):
         ids = _groups(cols, prefix)
         if not ids:
             continue

@@ -15,7 +15,8 @@ LAW_COLOR = {"FTISS alpha<1": "tab:blue", "alpha=1": "tab:orange", "ke=0": "tab:
 #: numeric axes a figure is drawn against when they vary
 PLOT_AXES = ("kp", "ke", "alpha", "rho", "disturbance_magnitude", "disturbance_norm_max", "initial_std")
 LABELS = {
-    "kp": "k_p", "ke": "k_e", "alpha": "alpha", "rho": "rho (m)", "disturbance_magnitude": "disturbance magnitude (m/s)",
+    "kp": "k_p", "ke": "k_e", "alpha": "alpha", "rho": "rho (m)",
+    "disturbance_magnitude": "disturbance magnitude (m/s)",
     "disturbance_norm_max": "largest follower disturbance |w_i| (m/s)", "initial_std": "initial perturbation std (m)",
 }
 
@@ -125,14 +126,16 @@ def plot_sweep(sweep_dir: Path) -> list[Path]:
             rs = [r for r in ok if r["law"] == law]
             data.append(get(rs))
             n_never = int(settle(rs)[1].sum())
-            ticks.append(f"{law}\n(n={len(rs)}" + (f", {n_never} never" if n_never and "settling" in label else "") + ")")
+            ticks.append(f"{law}\n(n={len(rs)}"
+                         + (f", {n_never} never" if n_never and "settling" in label else "") + ")")
         bp = ax.boxplot(data, showfliers=False, patch_artist=True)
         for patch, law in zip(bp["boxes"], laws):
             patch.set_facecolor(LAW_COLOR.get(law, "tab:gray"))
             patch.set_alpha(0.35)
         rng = np.random.default_rng(0)
         for k, (d, law) in enumerate(zip(data, laws)):
-            ax.scatter(k + 1 + rng.uniform(-0.12, 0.12, d.size), d, s=10, color=LAW_COLOR.get(law, "tab:gray"), zorder=3)
+            ax.scatter(k + 1 + rng.uniform(-0.12, 0.12, d.size), d, s=10, color=LAW_COLOR.get(law, "tab:gray"),
+                       zorder=3)
         ax.set_xticks(range(1, len(laws) + 1), ticks, fontsize=8)
         ax.set_title(label, fontsize=10)
         if logy:

@@ -238,7 +238,8 @@ def load_sweep(path: str | Path) -> Sweep:
     def claim(axis: str, where: str) -> None:
         if axis in owner and owner[axis] != where.split(".")[0]:
             if owner[axis] == "model (top level)":
-                raise ctx.fail(where, "model is already set by the top-level model key: each axis is set in one place only")
+                raise ctx.fail(where, "model is already set by the top-level model key: "
+                                      "each axis is set in one place only")
             raise ctx.fail(where, f"{axis} is already set in {owner[axis]}: each axis is set in one place only")
         owner[axis] = where.split(".")[0]
 
@@ -319,11 +320,13 @@ def load_sweep(path: str | Path) -> Sweep:
         }
         params.update({a: p[a] for a in PARAM_COLUMNS if a in p})
         rid = _run_id(params, base_raw, sample_dt)
-        runs.append(RunSpec(run_id=rid, params=params, base_raw=base_raw, base_label=str(base_path), sample_dt=sample_dt))
+        runs.append(RunSpec(run_id=rid, params=params, base_raw=base_raw, base_label=str(base_path),
+                            sample_dt=sample_dt))
     seen: dict[str, int] = {}
     for k, r in enumerate(runs):
         if r.run_id in seen:
-            raise ctx.fail("top level", f"runs {seen[r.run_id]} and {k} have identical parameters (a repeated grid value?)")
+            raise ctx.fail("top level",
+                           f"runs {seen[r.run_id]} and {k} have identical parameters (a repeated grid value?)")
         seen[r.run_id] = k
     return Sweep(name=name, path=path, base_path=base_path, runs=runs, dimension=dim)
 
@@ -381,7 +384,8 @@ def build_scenario(spec: RunSpec) -> Scenario:
                 if np.linalg.norm(w0) == 0:
                     if mag == 0:
                         continue
-                    raise ctx.fail(f"simulation.disturbance.{ids[i]}", "direction base: the base has no disturbance here")
+                    raise ctx.fail(f"simulation.disturbance.{ids[i]}",
+                                   "direction base: the base has no disturbance here")
                 u = w0 / np.linalg.norm(w0)
             elif direction == "random":
                 u = _unit(rng, d)
@@ -543,7 +547,8 @@ class Progress:
             f"{f', {self.skipped} already done' if self.skipped else ''}), {rate:.2f} runs/s, "
             f"{'ETA ' + format(eta, '.0f') + ' s' if self.done < self.total else f'{el:.1f} s'}"
         )
-        print(("\r" + msg) if self.tty else msg, end="" if self.tty and not final else "\n", file=self.stream, flush=True)
+        print(("\r" + msg) if self.tty else msg, end="" if self.tty and not final else "\n", file=self.stream,
+              flush=True)
 
 
 def _iter_local(specs: list[RunSpec], workers: int) -> Iterable[dict[str, Any]]:

@@ -142,7 +142,8 @@ def fly(tmp_path: Path, name: str, overrides: dict | None = None, *, speed: floa
         args: tuple[str, ...] = (), timeout: float = 180.0) -> Flight:
     """One `swarm run` against one `swarm sitl` (stopped after the run), truth recorded."""
     f = prepare(tmp_path, name, overrides, tag)
-    with Sitl(f.cfg, speed=speed, extra=["--truth", str(f.truth_path)], log=f.out.parent / f"{f.out.name}-sitl.log") as sitl:
+    with Sitl(f.cfg, speed=speed, extra=["--truth", str(f.truth_path)],
+              log=f.out.parent / f"{f.out.name}-sitl.log") as sitl:
         res = swarm_run(f.cfg, f.out, *args, timeout=timeout)
         time.sleep(0.3)  # a few more truth rows after the daemon's exit
     f.returncode, f.stdout, f.stderr = res.returncode, res.stdout, res.stderr
@@ -182,7 +183,8 @@ def wait_truth(truth: Path, pred, timeout: float = 30.0) -> Truth:
         except (AssertionError, FileNotFoundError, ValueError, KeyError):
             pass
         time.sleep(0.1)
-    raise AssertionError(f"truth condition not met within {timeout} s (last t = {None if last is None else last.t[-1]})")
+    raise AssertionError(f"truth condition not met within {timeout} s "
+                         f"(last t = {None if last is None else last.t[-1]})")
 
 
 def assert_all_down(truth: Truth, floor: float = 0.05) -> None:

@@ -112,7 +112,8 @@ def test_tetrahedron_3d_in_wind_converges_and_beats_ke0(tmp_path):
     assert ftiss < 0.4, ftiss
     for agent, h in (("3", -30.0), ("4", 60.0)):  # heading offsets of configs/sitl/fig3_tetrahedron_3d.yaml
         expect = _theorem3_ned([0.1, 0.1, 0.1], h)
-        assert np.linalg.norm(np.array(s["w_hat_final"][agent]) - expect) < 0.04, (agent, s["w_hat_final"][agent], expect)
+        assert np.linalg.norm(np.array(s["w_hat_final"][agent]) - expect) < 0.04, (
+            agent, s["w_hat_final"][agent], expect)
     _, out0, s0 = fly(tmp_path, "fig3_tetrahedron_3d", {"control": {"ke": 0.0}}, tag="ke0")
     base, _, _ = tail_mean(out0)
     assert s0["status"] == "ok" and base > 3.0 * ftiss, (ftiss, base)

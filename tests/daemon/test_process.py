@@ -111,7 +111,7 @@ def test_swarm_estop_from_another_process_stops_all(tmp_path):
     rc = _finish(proc, sitl)
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.count("stopped (reports disarmed)") == 3, r.stdout
-    tr, s, ev = f.truth, f.summary, f.events
+    tr, s, _ = f.truth, f.summary, f.events
     t_stop = min(tr.disarm_time(a) for a in tr.names)
     _fell(tr, t_stop)
     # the daemon saw a vehicle disarm in flight and had nothing left to land
@@ -201,7 +201,8 @@ def test_the_same_flight_at_speed_1_and_speed_5_gives_the_same_error_curve_in_si
     diff = np.abs(a - b)
     rms = float(np.sqrt(np.mean(diff ** 2)))
     dw = np.abs(w1[-1] - w5[-1]).max()
-    print(f"error norm at 0/2/5/10 s: speed 1 {a[[0, 100, 250, -1]].round(3)}, speed 5 {b[[0, 100, 250, -1]].round(3)}; "
+    print(f"error norm at 0/2/5/10 s: speed 1 {a[[0, 100, 250, -1]].round(3)}, "
+          f"speed 5 {b[[0, 100, 250, -1]].round(3)}; "
           f"max |diff| {diff.max():.3f}, rms {rms:.3f}; final w_hat differs by {dw:.3f} m/s")
     # Both curves fall from ~2.7 to ~0.3 (the limit cycle) within 2 s.  What differs between the runs:
     # the start (within the 5 cm start tolerance), the turbulence sample (the formation starts at another

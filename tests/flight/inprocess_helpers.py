@@ -56,7 +56,8 @@ class Flight:
         return self.first("phase", text)["t"]
 
 
-def fly(tmp_path: Path, overrides: dict | None = None, setup: Callable[[InProcessWorld, FlightDaemon], None] | None = None,
+def fly(tmp_path: Path, overrides: dict | None = None,
+        setup: Callable[[InProcessWorld, FlightDaemon], None] | None = None,
         base: Path = TRIANGLE, short: bool = True, **daemon_kw) -> Flight:
     """The deployment ``base`` with ``SHORT`` (if ``short``) and ``overrides`` deep-merged, flown in
     process; ``setup(world, daemon)`` schedules faults before the run. A UserError (a refusal) or any

@@ -172,4 +172,5 @@ def test_linear_maps_are_the_axis_conversions_as_exact_signed_permutations():
         np.testing.assert_allclose(p @ P, ax.position_to_world(p, up, "m"), atol=1e-15)
         np.testing.assert_allclose(q @ Q, ax.quat_to_world(q, up), atol=1e-15)
         for m in (P, Q):  # one +-1 per row and column, zeros elsewhere: finite values map exactly
-            assert set(np.unique(m)) <= {-1.0, 0.0, 1.0} and np.all(np.abs(m).sum(0) == 1) and np.all(np.abs(m).sum(1) == 1)
+            assert (set(np.unique(m)) <= {-1.0, 0.0, 1.0} and np.all(np.abs(m).sum(0) == 1)
+                    and np.all(np.abs(m).sum(1) == 1))

@@ -162,13 +162,16 @@ def test_real_1_22_euler_millimetres_first_and_last_pose_by_hand():
     assert take.frame_rate == 60.0
     # frame 0, RigidBody 01: rot -5.911591,29.923708,2.317891 deg; pos -10.650912,155.687256,-27.749178 mm
     assert np.allclose(take.positions["RigidBody 01"][0], [-0.010650912, 0.027749178, 0.155687256])
-    assert np.allclose(quat_to_matrix(take.quaternions["RigidBody 01"][0]), _euler_world_matrix(-5.911591, 29.923708, 2.317891))
+    assert np.allclose(quat_to_matrix(take.quaternions["RigidBody 01"][0]),
+                       _euler_world_matrix(-5.911591, 29.923708, 2.317891))
     # frame 226, RigidBody 01: -5.268614,30.829668,2.246521 ; -10.656032,155.813583,-27.190845
     assert np.allclose(take.positions["RigidBody 01"][-1], [-0.010656032, 0.027190845, 0.155813583])
-    assert np.allclose(quat_to_matrix(take.quaternions["RigidBody 01"][-1]), _euler_world_matrix(-5.268614, 30.829668, 2.246521))
+    assert np.allclose(quat_to_matrix(take.quaternions["RigidBody 01"][-1]),
+                       _euler_world_matrix(-5.268614, 30.829668, 2.246521))
     # frame 0, RigidBody 02: -0.059946,0.921748,0.35524 ; 1.707759,155.829163,174.712875
     assert np.allclose(take.positions["RigidBody 02"][0], [0.001707759, -0.174712875, 0.155829163])
-    assert np.allclose(quat_to_matrix(take.quaternions["RigidBody 02"][0]), _euler_world_matrix(-0.059946, 0.921748, 0.35524))
+    assert np.allclose(quat_to_matrix(take.quaternions["RigidBody 02"][0]),
+                       _euler_world_matrix(-0.059946, 0.921748, 0.35524))
     # a declared other order changes the result
     zyx = read_motive_csv(F122, units="mm", euler_order="ZYX")
     assert zyx.euler_order == "ZYX"
@@ -223,7 +226,8 @@ def write_take(
     bodies: dict[str, tuple[np.ndarray, np.ndarray]],
     frames: np.ndarray,
     times: np.ndarray,
-    meta: str = "Format Version,1.23,Take Name,t,Export Frame Rate,120.000000,Rotation Type,Quaternion,Length Units,Millimeters,Coordinate Space,Global",
+    meta: str = ("Format Version,1.23,Take Name,t,Export Frame Rate,120.000000,Rotation Type,Quaternion,"
+                 "Length Units,Millimeters,Coordinate Space,Global"),
     euler: bool = False,
     time_label: str = "Time (Seconds)",
     error_label: str = "Mean Marker Error",
@@ -470,7 +474,8 @@ def test_error_two_rigid_bodies_with_one_name(tmp_path):
     write_take(path, {"rb": (np.zeros((1, 3)), rot)}, np.array([0]), np.array([0.0]))
     text = path.read_text().splitlines()
     # append a second block named "rb" after the marker block
-    extra = {2: ",Rigid Body" * 8, 3: ",rb" * 8, 4: ',"AB"' * 8, 5: ",Rotation" * 4 + ",Position" * 3 + ",Mean Marker Error",
+    extra = {2: ",Rigid Body" * 8, 3: ",rb" * 8, 4: ',"AB"' * 8,
+             5: ",Rotation" * 4 + ",Position" * 3 + ",Mean Marker Error",
              6: ",X,Y,Z,W,X,Y,Z,", 7: ",0,0,0,1,0,0,0,0"}
     for k, add in extra.items():
         text[k] += add

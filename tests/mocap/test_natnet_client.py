@@ -602,7 +602,7 @@ def test_fuzz_never_raises_counts_garbage_and_keeps_the_stream(version):
                                 [True] * 4, 1.0, ver)
             if kind == 0:
                 pkt = rng.bytes(int(rng.integers(0, 300)))
-                sure_bad += len(pkt) < 4 or not (pkt[0] | pkt[1] << 8) in nw.SERVER_MESSAGES
+                sure_bad += len(pkt) < 4 or (pkt[0] | pkt[1] << 8) not in nw.SERVER_MESSAGES
             elif kind == 1:
                 body = rng.bytes(int(rng.integers(0, 400)))
                 pkt = struct.pack("<HH", NAT_FRAMEOFDATA, len(body)) + body

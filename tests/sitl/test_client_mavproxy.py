@@ -6,10 +6,8 @@ of the session (both directions) decodes with pymavlink's mavlogdump.py.
 """
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
-import time
 
 import pytest
 import yaml

@@ -51,7 +51,8 @@ def test_every_sitl_key(tmp_path, monkeypatch):
   heading_offset_deg: 30
   velocity_bias: {cf1: [0.1, 0, 0]}
   noise: {position: 0.001, velocity: 0.002}
-  wind: {mean: [0.5, 0, 0], sigma: [0.1, 0.1, 0.05], gusts: [{t0: 2, duration: 1, amplitude: [1, 0, 0], vehicles: [cf2]}]}
+  wind: {mean: [0.5, 0, 0], sigma: [0.1, 0.1, 0.05], gusts: [{t0: 2, duration: 1, \
+amplitude: [1, 0, 0], vehicles: [cf2]}]}
   battery: {remaining: 40}
   origin: {lat: 10.0, lon: 20.0, alt: 100}
   params: {GUID_TIMEOUT: 1.5, FS_GCS_ENABLE: 5}
@@ -88,11 +89,13 @@ def test_every_sitl_key(tmp_path, monkeypatch):
 
 
 def test_faults_for_all_links_and_random_heading(tmp_path):
-    sp = load(tmp_path, V2 + "sitl: {natnet: false, faults: {links: {loss: 0.2}}, heading_offset_deg: random, seed: 4}\n")
+    sp = load(tmp_path, V2 + "sitl: {natnet: false, faults: {links: {loss: 0.2}}, "
+                             "heading_offset_deg: random, seed: 4}\n")
     assert all(v.link.loss == 0.2 for v in sp.vehicles)
     h = [v.heading_offset for v in sp.vehicles]
     assert h[0] != h[1] and all(-math.pi <= x <= math.pi for x in h)
-    assert load(tmp_path, V2 + "sitl: {natnet: false, heading_offset_deg: random, seed: 4}\n").vehicles[0].heading_offset \
+    assert load(tmp_path,
+                V2 + "sitl: {natnet: false, heading_offset_deg: random, seed: 4}\n").vehicles[0].heading_offset \
         == h[0]  # seeded
 
 

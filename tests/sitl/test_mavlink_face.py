@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from face_helpers import ACCEPTED, DENIED, FAILED, GUIDED, LAND, LOITER, STABILIZE, UNSUPPORTED, Gcs, sent_times, sitl, spec
+from face_helpers import (
+    ACCEPTED, DENIED, FAILED, GUIDED, LAND, LOITER, STABILIZE, UNSUPPORTED, Gcs, sent_times, sitl, spec)
 
 from sitl.mavlink_face import PARAM_TABLE
 
@@ -113,7 +114,8 @@ def test_nan_in_unused_params_is_legal(one):
     assert g.cmd(M.MAV_CMD_DO_SET_MODE, 1, GUIDED, nan, nan, nan, nan, nan) == ACCEPTED
     assert g.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, nan, nan, nan, nan, nan, nan) == ACCEPTED
     assert g.cmd(M.MAV_CMD_NAV_TAKEOFF, nan, 0, nan, nan, nan, nan, 0.5) == ACCEPTED
-    assert g.cmd(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, nan, nan, nan, nan, nan, nan) == ACCEPTED
+    assert g.cmd(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                 nan, nan, nan, nan, nan, nan) == ACCEPTED
     assert sw.faces[0].nav == "takeoff"
     # NaN where a value is needed: refused, and the vehicle keeps answering
     assert g.cmd(M.MAV_CMD_DO_SET_MODE, 1, nan) == FAILED

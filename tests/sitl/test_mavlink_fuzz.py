@@ -13,7 +13,8 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from face_helpers import ACCEPTED, GUIDED, POS_ONLY, VEL_ONLY, Gcs, sitl, spec
 
-HANDLED = [M.MAVLink_command_long_message, M.MAVLink_command_int_message, M.MAVLink_set_position_target_local_ned_message,
+HANDLED = [M.MAVLink_command_long_message, M.MAVLink_command_int_message,
+           M.MAVLink_set_position_target_local_ned_message,
            M.MAVLink_param_set_message, M.MAVLink_param_request_read_message, M.MAVLink_param_request_list_message,
            M.MAVLink_set_mode_message, M.MAVLink_request_data_stream_message, M.MAVLink_heartbeat_message,
            M.MAVLink_vision_position_estimate_message, M.MAVLink_att_pos_mocap_message, M.MAVLink_radio_status_message]

@@ -150,7 +150,8 @@ def test_missing_file_and_bad_arguments(tmp_path):
     _, err = proc.communicate(timeout=20)
     assert proc.returncode == 2 and "no such file" in err and len(err.strip().splitlines()) == 1
     cfg = tmp_path / "ok.yaml"
-    cfg.write_text('vehicles:\n  a: {sysid: 1, mavlink: "udpout:127.0.0.1:14560", rigid_body: a}\nsitl: {natnet: false}\n')
+    cfg.write_text('vehicles:\n  a: {sysid: 1, mavlink: "udpout:127.0.0.1:14560", rigid_body: a}\n'
+                   'sitl: {natnet: false}\n')
     two = tmp_path / "two.yaml"
     two.write_text('vehicles:\n  a: {sysid: 1, mavlink: "udpout:127.0.0.1:14560", rigid_body: a}\n'
                    '  b: {sysid: 2, mavlink: "udpout:127.0.0.1:14561", rigid_body: b}\nsitl: {natnet: false}\n')
@@ -183,7 +184,8 @@ def test_port_in_use_is_one_line(tmp_path):
 
 def test_truth_csv(tmp_path):
     cfg = tmp_path / "t.yaml"
-    cfg.write_text('vehicles:\n  a: {sysid: 1, mavlink: "udpout:127.0.0.1:14560", rigid_body: a}\nsitl: {natnet: false}\n')
+    cfg.write_text('vehicles:\n  a: {sysid: 1, mavlink: "udpout:127.0.0.1:14560", rigid_body: a}\n'
+                   'sitl: {natnet: false}\n')
     truth = tmp_path / "out" / "truth.csv"
     proc = swarm("sitl", cfg, "--duration", 2, "--speed", 20, "--port-base", free_port(), "--truth", truth)
     _, err = proc.communicate(timeout=20)

@@ -1,5 +1,6 @@
 """A .tlog written by a pymavlink ground station (every packet it sent and received, each after an 8-byte
-big-endian microsecond wall-clock timestamp, the format mavutil and MAVProxy write) during a session with a SITL vehicle is readable by
+big-endian microsecond wall-clock timestamp, the format mavutil and MAVProxy write) during a session with a \
+SITL vehicle is readable by
 pymavlink's own ``mavlogdump.py``, and what it prints is the session: the vehicle's HEARTBEATs at 1 Hz of
 simulated time, and one COMMAND_ACK per command with the result the vehicle gave.
 

@@ -234,9 +234,11 @@ def main(argv=None) -> int:
             shutil.rmtree(tmp / f"numba-{m.name}", ignore_errors=True)
     real = [x for x in results["survived"] if x not in EQUIVALENT]
     eq = len(results["survived"]) - len(real)
+    not_run = (', ' + str(len(results['error'])) + ' not run (error): ' + ', '.join(results['error'])
+               if results['error'] else '')
     print(f"\nmutation score: {len(results['killed'])}/{len(chosen)} killed, {eq} argued equivalent, "
           f"{len(real)} surviving{': ' + ', '.join(real) if real else ''}"
-          f"{', ' + str(len(results['error'])) + ' not run (error): ' + ', '.join(results['error']) if results['error'] else ''}")
+          f"{not_run}")
     return 1 if real or results["error"] else 0
 
 

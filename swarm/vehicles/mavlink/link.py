@@ -9,11 +9,8 @@ from __future__ import annotations
 
 import math
 import os
-import struct
-import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 from swarm.vehicles.linklog import TlogWriter  # noqa: F401 (re-exported)
