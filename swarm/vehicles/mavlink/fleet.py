@@ -79,7 +79,8 @@ class MavlinkFleet(Fleet):
         links = self.links
         for k in (range(self.n) if ks is None else ks):
             link = links[k]
-            link.poll(wall)
+            if not link.poll(wall):
+                continue  # nothing arrived: the stacked state is as it was
             s = link.state
             self.heard_t[k] = math.nan if s.heartbeat_t is None else s.heartbeat_t
             self.armed[k] = s.armed
