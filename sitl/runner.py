@@ -32,6 +32,29 @@ MAX_LAG = 0.25  # wall s: a paced SITL catches up a lag up to this (load jitter:
 # a longer stall (suspend, debugger) is forgiven instead of being followed by a flat-out burst
 
 
+def bank_of(spec: SitlSpec) -> VehicleBank:
+    """The spec's vehicles as a `VehicleBank` (airframe, gains, wind, estimator, starts, initial charge),
+    stepped once: one physics step compiles the numba kernels (seconds on a cold cache) before anything
+    is paced or served, since a compile inside the paced loop would be followed by a burst of simulated
+    time that ground stations see as a time warp. Simulated time starts one step (1 ms) later. Also the
+    in-process world's bank (the ground station's swarm/sim/fleet.py)."""
+    n = len(spec.vehicles)
+    gains = PidGains.load(spec.gains, velocity_integral_xy=spec.velocity_integral,
+                          velocity_integral_z=spec.velocity_integral_z)
+    bank = VehicleBank(
+        n, airframe=spec.airframe, gains=gains, wind=spec.wind,
+        estimator=EstimatorConfig(pos_noise_std=spec.pos_noise, vel_noise_std=spec.vel_noise,
+                                  vel_bias=np.array([v.velocity_bias for v in spec.vehicles], float)),
+        physics_rate_hz=spec.physics_rate_hz, initial_positions=np.array([v.start for v in spec.vehicles], float),
+        initial_yaw=np.array([v.start_yaw for v in spec.vehicles]), seed=spec.seed,
+    )
+    bank.step(1)
+    if spec.battery_remaining < 100.0:
+        cap_c = bank.ap[:, K.A_CAP] * 3600.0
+        bank.bat[:, K.B_QUSED] = cap_c * (1.0 - spec.battery_remaining / 100.0)
+    return bank
+
+
 class SitlSwarm:
     """Build with a `SitlSpec`; then ``run(duration, speed)`` in this thread or ``start()`` a thread."""
 
@@ -43,23 +66,7 @@ class SitlSwarm:
         n = len(spec.vehicles)
         if n < 1:
             raise ValueError("a SITL needs at least one vehicle")
-        gains = PidGains.load(spec.gains, velocity_integral_xy=spec.velocity_integral,
-                              velocity_integral_z=spec.velocity_integral_z)
-        starts = np.array([v.start for v in spec.vehicles], float)
-        bias = np.array([v.velocity_bias for v in spec.vehicles], float)
-        self.bank = VehicleBank(
-            n, airframe=spec.airframe, gains=gains, wind=spec.wind,
-            estimator=EstimatorConfig(pos_noise_std=spec.pos_noise, vel_noise_std=spec.vel_noise, vel_bias=bias),
-            physics_rate_hz=spec.physics_rate_hz, initial_positions=starts,
-            initial_yaw=np.array([v.start_yaw for v in spec.vehicles]), seed=spec.seed,
-        )
-        # one physics step now compiles the numba kernels (seconds on a cold cache) before anything is
-        # paced or served: a compile inside the paced loop would be followed by a burst of simulated time
-        # that ground stations see as a time warp. Simulated time starts one step (1 ms) later.
-        self.bank.step(1)
-        if spec.battery_remaining < 100.0:
-            cap_c = self.bank.ap[:, K.A_CAP] * 3600.0
-            self.bank.bat[:, K.B_QUSED] = cap_c * (1.0 - spec.battery_remaining / 100.0)
+        self.bank = bank_of(spec)
         self.epoch = time.time()  # SYSTEM_TIME's Unix time at simulated t = 0
         self.heading_offset = np.array([v.heading_offset for v in spec.vehicles])
         self.m_ned = fr.world_to_ned(self.heading_offset)

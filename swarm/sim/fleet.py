@@ -22,12 +22,9 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from sitl import frames as sfr
-from sitl import kernels as K
-from sitl.config import EstimatorConfig, PidGains
 from sitl.mavlink.copter import ACCEPTED, GUIDED, LAND, MODE_NAMES, Copter
-from sitl.runner import CONTROL_DT
+from sitl.runner import CONTROL_DT, bank_of
 from sitl.spec import SitlSpec
-from sitl.vehicles import VehicleBank
 from swarm.mocap.source import PoseFrame
 from swarm.vehicles import base
 from swarm.vehicles.base import FailsafeSettings, Fleet
@@ -43,19 +40,7 @@ class InProcessWorld:
     def __init__(self, spec: SitlSpec, *, mocap_rate: float = 120.0):
         self.spec = spec
         n = len(spec.vehicles)
-        gains = PidGains.load(spec.gains, velocity_integral_xy=spec.velocity_integral,
-                              velocity_integral_z=spec.velocity_integral_z)
-        self.bank = VehicleBank(
-            n, airframe=spec.airframe, gains=gains, wind=spec.wind,
-            estimator=EstimatorConfig(pos_noise_std=spec.pos_noise, vel_noise_std=spec.vel_noise,
-                                      vel_bias=np.array([v.velocity_bias for v in spec.vehicles], float)),
-            physics_rate_hz=spec.physics_rate_hz, initial_positions=np.array([v.start for v in spec.vehicles], float),
-            initial_yaw=np.array([v.start_yaw for v in spec.vehicles]), seed=spec.seed,
-        )
-        self.bank.step(1)
-        if spec.battery_remaining < 100.0:
-            cap_c = self.bank.ap[:, K.A_CAP] * 3600.0
-            self.bank.bat[:, K.B_QUSED] = cap_c * (1.0 - spec.battery_remaining / 100.0)
+        self.bank = bank_of(spec)  # the SITL runner's own construction
         self.names = tuple(v.name for v in spec.vehicles)
         self.bodies = tuple(v.rigid_body for v in spec.vehicles)
         self.m_ned = sfr.world_to_ned(np.array([v.heading_offset for v in spec.vehicles]))
@@ -211,10 +196,11 @@ class InProcessClock:
         return run_seconds
 
 
-class InProcessFleet(Fleet):
+class InProcessFleet(ned.LocalNedFrames, Fleet):
     """The world's copters behind the `Fleet` interface, in the order of ``names`` (agent ids). Commands
     act at once; answers are the copter's own (ArduPilot's MAV_RESULT numbers); a vehicle in a link
-    outage neither hears nor is heard. Frames: each copter's local NED frame (as on MAVLink)."""
+    outage neither hears nor is heard. Frames: each copter's local NED frame, as an ArduCopter's
+    (`ned.LocalNedFrames`, the MAVLink fleet's own)."""
 
     kind = "inprocess"
     log_name = "session.log"
@@ -347,21 +333,6 @@ class InProcessFleet(Fleet):
                 if v is None or abs(v - x) > 1e-3:
                     out.append(f"vehicle {self.names[k]}: {n} = {v if v is None else f'{v:g}'} (need {x:g})")
         return out
-
-    # ------------------------------------------------------------------ frames (local NED, as on MAVLink)
-    def heading_offset(self, k: int, quat_world: np.ndarray) -> float | None:
-        yaw = self.attitude[k, 2]
-        return None if not math.isfinite(yaw) else ned.heading_offset(float(yaw), ned.yaw_world_of_quat(quat_world))
-
-    def tilt_disagreement_deg(self, k: int, quat_world: np.ndarray, h: float) -> float:
-        _, (roll_m, pitch_m, _) = ned.attitude_ned(quat_world, h)
-        return math.degrees(max(abs(roll_m - self.attitude[k, 0]), abs(pitch_m - self.attitude[k, 1])))
-
-    def heading_world(self, h: np.ndarray) -> np.ndarray:
-        return ned.yaw_world_of_ned(self.attitude[:, 2], h)
-
-    def command_frames(self, h: np.ndarray) -> np.ndarray:
-        return np.stack([ned.world_to_ned(float(x)) for x in np.asarray(h, float).reshape(-1)])
 
     # ------------------------------------------------------------------ setpoints
     def send_velocities(self, idx: np.ndarray, v_cmd: np.ndarray, yaw_hold: np.ndarray) -> None:

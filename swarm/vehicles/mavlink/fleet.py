@@ -33,7 +33,7 @@ _VERB_COMMAND = {base.GUIDED: mavlink.MAV_CMD_DO_SET_MODE, base.ARM: mavlink.MAV
 _RELAY_KINDS = ("VISION_POSITION_ESTIMATE", "ATT_POS_MOCAP")
 
 
-class MavlinkFleet(Fleet):
+class MavlinkFleet(ned.LocalNedFrames, Fleet):
     """The vehicles of a deployment's ``vehicles`` section (``endpoints``: name -> config with
     ``mavlink``, ``sysid``, ``compid``, ``baud``), in the order of ``names``."""
 
@@ -189,25 +189,6 @@ class MavlinkFleet(Fleet):
             return None
         return [f"vehicle {link.name}: {n} = {link.state.params[n]:g} (need {x:g})" for link in self.links
                 for n, x in want.items() if abs(link.state.params[n] - x) > 1e-3]
-
-    # ------------------------------------------------------------------ frames
-    def heading_offset(self, k: int, quat_world: np.ndarray) -> float | None:
-        yaw = self.attitude[k, 2]
-        if not math.isfinite(yaw):
-            return None
-        return ned.heading_offset(float(yaw), ned.yaw_world_of_quat(quat_world))
-
-    def tilt_disagreement_deg(self, k: int, quat_world: np.ndarray, h: float) -> float:
-        _, (roll_m, pitch_m, _) = ned.attitude_ned(quat_world, h)
-        roll, pitch = self.attitude[k, 0], self.attitude[k, 1]
-        return math.degrees(max(abs(roll_m - roll), abs(pitch_m - pitch)))
-
-    def heading_world(self, h: np.ndarray) -> np.ndarray:
-        """(n,) each vehicle's reported heading as a world yaw through its offset h (NaN: not reported)."""
-        return ned.yaw_world_of_ned(self.attitude[:, 2], h)
-
-    def command_frames(self, h: np.ndarray) -> np.ndarray:
-        return np.stack([ned.world_to_ned(float(x)) for x in np.asarray(h, float).reshape(-1)])
 
     # ------------------------------------------------------------------ setpoints
     def send_velocities(self, idx: np.ndarray, v_cmd: np.ndarray, yaw_hold: np.ndarray) -> None:

@@ -62,3 +62,28 @@ def attitude_ned(q_world_flu: np.ndarray, h: float) -> tuple[np.ndarray, tuple[f
     pitch = -math.asin(max(-1.0, min(1.0, r[2, 0])))
     yaw = math.atan2(r[1, 0], r[0, 0])
     return matrix_to_quat(r), (roll, pitch, yaw)
+
+
+class LocalNedFrames:
+    """The `Fleet` frame methods of a vehicle flying in its own LOCAL_NED frame (ArduCopter's EKF frame),
+    from the fleet's stacked ``attitude`` (roll, pitch, yaw in that frame, rad)."""
+
+    attitude: np.ndarray
+
+    def heading_offset(self, k: int, quat_world: np.ndarray) -> float | None:
+        yaw = self.attitude[k, 2]
+        if not math.isfinite(yaw):
+            return None
+        return heading_offset(float(yaw), yaw_world_of_quat(quat_world))
+
+    def tilt_disagreement_deg(self, k: int, quat_world: np.ndarray, h: float) -> float:
+        _, (roll_m, pitch_m, _) = attitude_ned(quat_world, h)
+        roll, pitch = self.attitude[k, 0], self.attitude[k, 1]
+        return math.degrees(max(abs(roll_m - roll), abs(pitch_m - pitch)))
+
+    def heading_world(self, h: np.ndarray) -> np.ndarray:
+        """(n,) each vehicle's reported heading as a world yaw through its offset h (NaN: not reported)."""
+        return yaw_world_of_ned(self.attitude[:, 2], h)
+
+    def command_frames(self, h: np.ndarray) -> np.ndarray:
+        return np.stack([world_to_ned(float(x)) for x in np.asarray(h, float).reshape(-1)])
