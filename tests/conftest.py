@@ -157,11 +157,11 @@ E2E_TESTS = (
 #: whose fault windows or command round trips are a few wall milliseconds), so a busy machine can fail
 #: them; `pytest -m "not timing"` leaves them out. Each also says why in its docstring or a comment.
 TIMING = (
-    "sitl/test_sitl_runner.py::",  # pacing: simulated time at K x the wall clock
+    "sitl/test_sitl_runner.py::",  # pacing: simulated time at K x the wall clock (lag counter taken out)
     "sitl/test_client_mavsdk.py::",  # MAVSDK's own timeouts and 20 Hz resend are wall time (speed 1)
     "sitl/test_mavlink_faults.py::test_reboot_at_a_configured_time",  # arming must beat the reboot (wall)
-    "daemon/test_failsafes.py::",  # fault windows of tens of wall ms at --speed 6
-    "daemon/test_e2e_flights.py::test_triangle_on_the_in_process_natnet_source",  # >= 95 % of frames arrive
+    "daemon/test_failsafes.py::",  # reaction windows at --speed 6 (widened to frame + 0.1 s wall of scheduling)
+    "daemon/test_e2e_flights.py::test_triangle_on_either_optitrack_path",  # the frame stream reaching the law
     "mocap/test_natnet_client.py::test_keepalive_keeps_a_unicast_client_that_would_be_dropped",
     "mocap/test_natnet_client.py::test_unknown_ids_refresh_the_model_def_at_most_once_a_second",
     "mocap/test_natnet_client.py::test_no_server_is_one_clear_error_within_the_timeout",

@@ -1,5 +1,6 @@
 """End to end against the SITL over real sockets: `swarm sitl` and `swarm run` in two processes,
-MAVLink on UDP, mocap through the motioncapture OptiTrack client from the SITL's NatNet server,
+MAVLink on UDP, mocap from the SITL's NatNet server through the in-process NatNet decoder (the shipped
+configs' `mocap.type: natnet`; one flight through the libmotioncapture OptiTrack client),
 wind + turbulence + a biased velocity estimate (configs/sitl/)."""
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from daemon_helpers import Sitl, deployment, read_csv, swarm_run
+from failsafe_helpers import read_events
 
 from conftest import require  # noqa: E402  (tests/conftest.py)
 
@@ -56,11 +58,13 @@ def test_triangle_in_wind_converges_estimates_the_bias_and_beats_ke0(tmp_path):
     assert base > 2.0 * ftiss, (ftiss, base)
 
 
-def test_triangle_on_the_in_process_natnet_source(tmp_path):
-    """The same flight with `mocap.type: natnet` (the daemon's own NatNet decoder, no client process):
-    every frame reaches the law (the SITL streams 120 Hz of simulated time) and the follower's estimate
-    converges to Theorem 3's Q^T (w - v*), which it would not with a wrong axis or body order."""
-    cfg, out, s = fly(tmp_path, "experiment_triangle_2d", {"mocap": {"type": "natnet"}}, tag="natnet")
+@pytest.mark.parametrize("kind", ["natnet", "optitrack"])
+def test_triangle_on_either_optitrack_path(tmp_path, kind):
+    """The same flight with `mocap.type: natnet` (the daemon's own NatNet decoder, no client process)
+    and `optitrack` (libmotioncapture in a child): every frame reaches the law (the SITL streams 120 Hz
+    of simulated time) and the follower's estimate converges to Theorem 3's Q^T (w - v*), which it
+    would not with a wrong axis or body order."""
+    cfg, out, s = fly(tmp_path, "experiment_triangle_2d", {"mocap": {"type": kind}}, tag=kind)
     assert s["status"] == "ok" and s["vehicles_armed_at_end"] == []
     h = math.radians(35.0)
     rz = np.array([[math.cos(-h), -math.sin(-h), 0], [math.sin(-h), math.cos(-h), 0], [0, 0, 1]])
@@ -71,8 +75,23 @@ def test_triangle_on_the_in_process_natnet_source(tmp_path):
 
     duration = yaml.safe_load(cfg.read_text())["flight"]["duration"]
     steps = len(read_csv(out / "law_inputs.csv"))
-    assert steps >= 0.95 * 120 * duration, (steps, duration)
-    assert yaml.safe_load((out / "config.yaml").read_text())["mocap"]["type"] == "natnet"
+    # The law runs on the newest frame when several are waiting (a busy machine makes them bunch), so
+    # "every frame reaches the law" is the accounting: the frames the daemon received in the formation
+    # phase (mocap.csv, run clock) are the law's steps plus the frames skipped for a newer one
+    # (summary frames_skipped_by_law, over the whole run: an upper bound for the formation phase). The
+    # stream itself is 120 Hz of simulated time, so what arrives does not depend on the load: >= 95 %
+    # of 120 Hz x duration (loopback UDP drops nothing unless the socket buffer overflows). The law's
+    # own count is bounded by the stream, not by a quiet machine: >= 80 % (skips reported).
+    t_form = next(e["t"] for e in read_events(out) if e["kind"] == "phase" and e.get("text") == "formation")
+    t_mocap = np.array([float(r["t"]) for r in read_csv(out / "mocap.csv")])
+    received = int(((t_mocap >= t_form) & (t_mocap <= t_form + duration)).sum())
+    skipped = s["frames_skipped_by_law"]
+    print(f"{kind}: {received} frames received in {duration:g} s of formation (120 Hz: {120 * duration:.0f}), "
+          f"{steps} law steps, {skipped} frames skipped for a newer one (whole run)")
+    assert received >= 0.95 * 120 * duration, (received, duration)
+    assert steps >= received - skipped - 2, (steps, received, skipped)  # - 2: the phase's edge frames
+    assert steps >= 0.8 * 120 * duration, (steps, skipped, duration)
+    assert yaml.safe_load((out / "config.yaml").read_text())["mocap"]["type"] == kind
 
 
 def test_replay_of_a_flight_reproduces_its_setpoints_exactly(tmp_path):

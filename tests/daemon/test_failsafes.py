@@ -32,6 +32,20 @@ T_FAULT = 36.0  # SITL s
 # stream-wide gaps on a loaded 2-core machine).  The mechanism is the same for any value.
 MOCAP_LIMITS = {"mocap_timeout": 0.5, "mocap_land_timeout": 2.5}
 
+# Reaction windows.  The exact windows (the frame after mocap_timeout, the first frame back, the land
+# timeout, the link timeout, the 1 s brake: each within one frame period of the run clock) are measured in
+# simulated time by tests/flight/test_daemon_inprocess.py (the daemon's loop on the in-process fleet,
+# deterministic).  Here, over real sockets between two processes at --speed 6, the test is that the
+# daemon reacts to the fault at about the configured time: within one frame period plus scheduling.
+# Scheduling is bounded by what a busy 2-core machine does to a runnable process (a few CFS slices):
+# SCHED_WALL of wall time, i.e. SPEED x SCHED_WALL of SITL time, late.  Early: the run clock (SimClock)
+# may run ahead of a SITL that fell behind by at most its extrapolation cap, 0.3 SITL s (docs/daemon.md,
+# "The clock").  Before these windows were 25-33 ms of wall time wide and a busy machine failed them.
+FRAME = 1 / 120  # s: the SITL's NatNet period (simulated time)
+SCHED_WALL = 0.1  # wall s
+LATE = FRAME + SPEED * SCHED_WALL  # SITL s
+EARLY = 0.3  # SITL s
+
 
 def _occlusion(frm, to, body="cf1"):
     # mean wind and the follower's bias stay (they are what a hold must resist); the turbulence goes, so
@@ -70,8 +84,8 @@ def test_mocap_loss_of_one_body_brakes_it_and_its_observers_freezes_their_estima
     t_rel = max(e["t"] for e in releases.values()) + off
     # brake once the body has been unseen for mocap_timeout (0.5 s)
     print(f"brake {t_brake - occ0:.3f} s after the occlusion began, release {t_rel - occ1:.3f} s after it ended")
-    assert 0.45 <= t_brake - occ0 < 0.65, t_brake - occ0
-    assert -0.05 <= t_rel - occ1 < 0.15, t_rel - occ1
+    assert 0.5 - EARLY <= t_brake - occ0 < 0.5 + LATE, t_brake - occ0
+    assert -EARLY <= t_rel - occ1 < LATE, t_rel - occ1
     # the law's freeze mask and the estimate over the brake
     li, ts = f.law_inputs(), f.ts()
     t_li = li["t"] + t_form + off  # law time is from the formation start
@@ -83,7 +97,7 @@ def test_mocap_loss_of_one_body_brakes_it_and_its_observers_freezes_their_estima
     t_ts = ts["t"] + t_form + off
     w = np.stack([ts[f"what_3_{c}"] for c in "xyz"], axis=1)
     inside = (t_ts > t_brake + 0.05) & (t_ts < t_rel - 0.05)
-    assert inside.sum() > 50
+    assert inside.sum() > 20  # (a brake LATE leaves 0.4 s of it)
     w_in = w[inside]
     assert np.all(w_in == w_in[0]), np.abs(w_in - w_in[0]).max()
     # outside the brake the estimate does move (so the check above is not vacuous)
@@ -117,10 +131,10 @@ def test_mocap_loss_beyond_the_land_timeout_lands_all(tmp_path):
     assert [x["phase"] for x in s["failsafes"]] == ["formation"]
     t_fs = first_t(ev, "failsafe", "mocap lost") + off
     print(f"land-all failsafe {t_fs - occ0:.3f} s after the occlusion began")
-    assert 2.45 <= t_fs - occ0 < 2.7, t_fs - occ0
+    assert 2.5 - EARLY <= t_fs - occ0 < 2.5 + LATE, t_fs - occ0
     assert events_of(ev, "brake", "mocap lost")  # it braked first (after 0.3 s)
     t_land = first_t(ev, "phase", "land all") + off
-    assert t_land - t_fs < 0.05
+    assert t_land - t_fs < 0.05  # the same pass of the daemon's loop (one run-clock reading)
     assert events_of(ev, "phase", "landed and disarmed")
     assert s["vehicles_armed_at_end"] == []
     for a in tr.names:
@@ -149,7 +163,7 @@ def test_link_loss_of_one_vehicle_lands_the_others_and_it_lands_by_its_gcs_fails
     hb3 = sitl_t(np.array([m._timestamp for m in read_tlog(f.out, ("HEARTBEAT",)) if m.get_srcSystem() == 3]))
     t_hb = hb3[hb3 < out0].max()
     print(f"link failsafe {t_fs - t_hb:.3f} s after vehicle 3's last heartbeat ({out0 - t_hb:.2f} s before the outage)")
-    assert 2.0 <= t_fs - t_hb < 2.3, (t_fs, t_hb)
+    assert 2.0 - EARLY <= t_fs - t_hb < 2.0 + LATE, (t_fs, t_hb)
     assert not (hb3 > out0).any() or hb3[hb3 > out0].min() >= out1  # nothing got through the outage
     land = events_of(ev, "phase", "land all")[0]
     assert land["exclude"] == ["3"]
@@ -161,8 +175,10 @@ def test_link_loss_of_one_vehicle_lands_the_others_and_it_lands_by_its_gcs_fails
     t_guid, t_gcs = sev["GUID_TIMEOUT: velocity target zeroed"], sev["GCS failsafe"]
     print(f"vehicle 3: GUID_TIMEOUT {t_guid - out0:.2f} s, GCS failsafe {t_gcs - out0:.2f} s after the outage began")
     # GUID_TIMEOUT / FS_GCS_TIMEOUT after the last setpoint / GCS heartbeat that got through before the outage
-    assert 0.8 <= t_guid - out0 <= 1.05
-    assert 2.0 <= t_gcs - out0 <= 3.05
+    # (the SITL's own timers, in its time; the last setpoint / heartbeat before the outage was sent by the
+    # daemon: it can be a scheduling delay, LATE, early, besides the setpoint period and the 1 Hz heartbeat)
+    assert 1.0 - LATE <= t_guid - out0 <= 1.05
+    assert 2.0 - LATE <= t_gcs - out0 <= 3.05
     assert sev.get("mode LAND (GCS failsafe)") == t_gcs
     t_dis3 = tr.disarm_time("3", after=out0)
     assert t_dis3 is not None and t_dis3 < out1, t_dis3
@@ -224,7 +240,7 @@ def test_geofence_breach_brakes_then_lands_all(tmp_path):
     print(f"LAND {t_land_cmd - t_fs:.2f} s after the breach")
     # a 1 s brake (of the run clock: it tracks the SITL at its average rate, which on a loaded machine
     # wanders 5-8 x around the requested 6 x; 50 Hz truth rows) first
-    assert 0.8 <= t_land_cmd - t_fs < 1.3
+    assert 1.0 - EARLY <= t_land_cmd - t_fs < 1.0 + LATE
     hold = tr.window(t_fs + 0.5, t_land_cmd)
     for a in tr.names:
         sp = np.linalg.norm(tr.vel[a][hold][:, :2], axis=1)
@@ -263,7 +279,7 @@ def test_separation_below_the_minimum_brakes_then_lands_all(tmp_path):
     assert sorted(e["vehicle"] for e in events_of(ev, "brake", "before landing")) == ["1", "2", "3"]
     assert closest > 0.1  # closing at ~1 m/s, they stop 0.1-0.15 m past the trip point each
     assert d12[tr.at(t_land_cmd)] > 0.3  # and fly back to their hold points
-    assert 0.8 <= t_land_cmd - t_fs < 1.3
+    assert 1.0 - EARLY <= t_land_cmd - t_fs < 1.0 + LATE
     assert d12[tr.window(t_land_cmd, tr.t[-1])].min() > 0.3  # LAND descends vertically
     assert events_of(ev, "phase", "landed and disarmed") and s["vehicles_armed_at_end"] == []
     assert_all_down(tr)

@@ -6,7 +6,9 @@ world turned by 1.2 rad), so "forward" is neither the world x axis nor the local
 direction is computed here from those two numbers, independently of the face's frame code.
 
 The SITL runs in real time (speed 1) because MAVSDK's own timeouts and its 20 Hz setpoint resend are wall
-time.  Tolerance on the travel: the velocity loop rises in ~0.3 s (10-90 %, tests/sitl/test_sitl_control.py),
+time; the test's own waits (settle, the 3 s of flight, the coast) are on the SITL's clock (``sw.t``), so a
+busy machine does not stretch the flight (the travel was over a wall-clock sleep).
+Tolerance on the travel: the velocity loop rises in ~0.3 s (10-90 %, tests/sitl/test_sitl_control.py),
 i.e. it lags the command by about 2 zeta / omega_n ~ 0.24 s -> ~0.07 m lost at the start and coasted back
 after the stop; the drag-limited value after 3 s is ~96 % of the command (-0.04 m); setpoints and
 telemetry are quantised by MAVSDK's 50 ms resend and the 5 Hz LOCAL_POSITION_NED.  So 0.9 m +- 0.15 m
@@ -48,6 +50,13 @@ async def _wait(getter, pred, timeout, what):
         await asyncio.sleep(0.05)
 
 
+async def _sim_sleep(sw, dt: float) -> None:
+    """Sleep ``dt`` seconds of the SITL's clock (not of the wall: a busy machine oversleeps the wall)."""
+    t_end = sw.t + dt
+    while sw.t < t_end:
+        await asyncio.sleep(0.005)
+
+
 async def _flight(port: int, sw) -> dict:
     out: dict = {}
     truth = lambda: sw.bank.pos[0].copy()  # noqa: E731
@@ -71,7 +80,7 @@ async def _flight(port: int, sw) -> dict:
         out["in_air1"] = await _wait(tel.in_air, bool, 10, "in_air")
         await _wait(tel.position, lambda p: p.relative_altitude_m > 0.9, 15, "0.9 m")
         await _wait(tel.landed_state, lambda s: s == LandedState.IN_AIR, 10, "takeoff complete")
-        await asyncio.sleep(1.0)  # settle at 1 m
+        await _sim_sleep(sw, 1.0)  # settle at 1 m
         out["mode_air"] = await tel.flight_mode()
         out["alt_air"] = (await tel.position()).relative_altitude_m
         out["yaw_deg"] = (await tel.attitude_euler()).yaw_deg
@@ -83,11 +92,11 @@ async def _flight(port: int, sw) -> dict:
         await offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
         await offboard.start()
         await offboard.set_velocity_body(VelocityBodyYawspeed(SPEED, 0.0, 0.0, 0.0))
-        await asyncio.sleep(FLY_S)
+        await _sim_sleep(sw, FLY_S)  # FLY_S of the SITL's time: the travel is SPEED x FLY_S whatever the load
         await offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
         out["offboard_active"] = await offboard.is_active()
         out["mode_offboard"] = await tel.flight_mode()
-        await asyncio.sleep(1.5)  # stop, coast out, one more LOCAL_POSITION_NED
+        await _sim_sleep(sw, 1.5)  # stop, coast out, one more LOCAL_POSITION_NED
         p1 = (await tel.position_velocity_ned()).position
         out["truth_after"] = truth()
         out["d_ned"] = np.array([p1.north_m - p0.north_m, p1.east_m - p0.east_m, p1.down_m - p0.down_m])
