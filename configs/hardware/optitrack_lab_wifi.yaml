@@ -32,7 +32,7 @@ vehicles:                        # ADAPT: one entry per agent
   # serial telemetry radios instead:  mavlink: /dev/ttyUSB0   baud: 57600
 
 mocap:
-  type: optitrack
+  type: natnet                   # the in-process NatNet decoder; optitrack = libmotioncapture (docs/mocap.md)
   hostname: 192.168.1.10         # ADAPT: the Motive PC
   up_axis: y                     # Motive streams Y-up by default (Z-up if set in Motive's streaming pane)
 

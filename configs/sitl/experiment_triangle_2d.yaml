@@ -22,7 +22,7 @@ vehicles:
   1: {sysid: 1, mavlink: "udpout:127.0.0.1:14560", rigid_body: cf1, heading_offset_deg: 10}
   2: {sysid: 2, mavlink: "udpout:127.0.0.1:14561", rigid_body: cf2, heading_offset_deg: -20}
   3: {sysid: 3, mavlink: "udpout:127.0.0.1:14562", rigid_body: cf3, heading_offset_deg: 35}
-mocap: {type: optitrack, hostname: 127.0.0.1, up_axis: z}
+mocap: {type: natnet, hostname: 127.0.0.1, up_axis: z}  # in-process NatNet decoder (docs/mocap.md)
 flight:
   clock: sim
   takeoff_height: 1.0

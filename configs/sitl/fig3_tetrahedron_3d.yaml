@@ -22,7 +22,7 @@ vehicles:
   2: {sysid: 2, mavlink: "udpout:127.0.0.1:14561", rigid_body: cf2, heading_offset_deg: 15}
   3: {sysid: 3, mavlink: "udpout:127.0.0.1:14562", rigid_body: cf3, heading_offset_deg: -30}
   4: {sysid: 4, mavlink: "udpout:127.0.0.1:14563", rigid_body: cf4, heading_offset_deg: 60}
-mocap: {type: optitrack, hostname: 127.0.0.1, up_axis: z}
+mocap: {type: natnet, hostname: 127.0.0.1, up_axis: z}  # in-process NatNet decoder (docs/mocap.md)
 flight:
   clock: sim
   takeoff_height: 1.0

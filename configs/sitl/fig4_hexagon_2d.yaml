@@ -27,7 +27,7 @@ vehicles:
   4: {sysid: 4, mavlink: "udpout:127.0.0.1:14563", rigid_body: cf4, heading_offset_deg: 70}
   5: {sysid: 5, mavlink: "udpout:127.0.0.1:14564", rigid_body: cf5, heading_offset_deg: -10}
   6: {sysid: 6, mavlink: "udpout:127.0.0.1:14565", rigid_body: cf6, heading_offset_deg: 30}
-mocap: {type: optitrack, hostname: 127.0.0.1, up_axis: z}
+mocap: {type: natnet, hostname: 127.0.0.1, up_axis: z}  # in-process NatNet decoder (docs/mocap.md)
 flight:
   clock: sim
   takeoff_height: 1.0

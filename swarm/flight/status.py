@@ -57,4 +57,26 @@ class StatusReport:
             "w_hat_final": ({self.f.ids[i]: self.controller.w_hat[r].tolist() for r, i in enumerate(self.f.followers)}
                             if self.controller is not None else None),
             "vehicles_armed_at_end": [v.agent for v in self.vehicles if self.fleet.armed[v.k]],
+            "link_drops": self._link_drops(),
+            "mocap_drops": self._mocap_drops(),
         }
+
+    def _mocap_drops(self) -> dict[str, int]:
+        """The live pose source's counters of what it dropped or survived (those it has)."""
+        src = getattr(self, "_src", None)
+        out = {}
+        for key in ("foreign", "bad", "stale", "restarts"):
+            value = getattr(src, key, None)
+            if isinstance(value, int):
+                out[key] = value
+        return out
+
+    def _link_drops(self) -> dict[str, dict[str, int]]:
+        """Per vehicle, what its link dropped (foreign datagrams, junk ...; empty for fleets without links)."""
+        keys = ("foreign", "bad", "junk_bytes", "relocks", "other_sysid")
+        out = {}
+        for v in self.vehicles:
+            st = self.fleet.stats(v.k)
+            if st:
+                out[str(v.agent)] = {key: int(st.get(key, 0)) for key in keys}
+        return out

@@ -9,7 +9,15 @@ timestamp (:attr:`NatNetSource.last_timestamp`, :attr:`NatNetSource.last_stamps`
 
 The wire format (packet layouts, the parsers, :class:`BodyDecoder`) is in
 :mod:`swarm.mocap.natnet_wire`; its names are re-exported here. A malformed, truncated or foreign
-datagram is counted in ``NatNetSource.bad`` (never raised) by the source.
+datagram is counted in ``NatNetSource.bad`` (never raised) by the source. Only datagrams from the
+server's address (the IP ``hostname`` resolves to; any port: Motive streams from its data socket) are
+decoded at all: the rest are counted in ``foreign`` (and ``bad``) and dropped unread, so a stray
+sender on the lab network can neither feed poses nor cost a frame. On the server's address the
+stream is locked to the endpoint (address and port) of the first valid frame: datagrams from the
+server's command port (its replies) and that endpoint are decoded, others are ``foreign`` unless the
+stream has been silent for RELOCK_S and theirs is a valid frame (a restarted server's new socket). A
+malformed datagram from the server itself costs only itself: each datagram is decoded on its own,
+nothing of it is kept.
 
 Connection (unicast): NAT_CONNECT and the other commands go from the data socket itself, so the
 frames arrive on it whichever endpoint the server streams to: the NAT_CONNECT source endpoint
@@ -53,7 +61,7 @@ __all__ = [
     # the source (this module)
     "NatNetSource", "open_natnet_source", "CONFIG_KEYS", "LABEL", "KEEPALIVE_INTERVAL",
     "MODELDEF_MIN_INTERVAL", "COMMAND_RETRY", "RESET_GAP", "STALE_RESYNC",
-    "MAX_DATAGRAMS_PER_POLL", "RECV_BUFFER", "SOCKET_RCVBUF",
+    "MAX_DATAGRAMS_PER_POLL", "RELOCK_S", "RECV_BUFFER", "SOCKET_RCVBUF",
     # the wire format (swarm.mocap.natnet_wire), re-exported
     "NAT_CONNECT", "NAT_SERVERINFO", "NAT_REQUEST", "NAT_RESPONSE", "NAT_REQUEST_MODELDEF",
     "NAT_MODELDEF", "NAT_REQUEST_FRAMEOFDATA", "NAT_FRAMEOFDATA", "NAT_MESSAGESTRING",
@@ -70,6 +78,7 @@ __all__ = [
 KEEPALIVE_INTERVAL = 1.0  # s between NAT_KEEPALIVEs (unicast)
 MODELDEF_MIN_INTERVAL = 1.0  # s between model-definition refreshes
 COMMAND_RETRY = 0.25  # s between repeated handshake requests (UDP may drop one)
+RELOCK_S = 0.5  # s of silence from the stream's endpoint before another port of the server may take it
 RESET_GAP = 1000  # a frame number this far behind the newest is a server restart, not a stale frame
 STALE_RESYNC = 3  # this many stale frames in a row: the newest seen was bogus, follow the stream
 MAX_DATAGRAMS_PER_POLL = 1024  # bound one poll() under a flood; the socket stays readable
@@ -110,9 +119,10 @@ class NatNetSource:
         stream; :meth:`poll` / :meth:`maintain` re-send NAT_CONNECT every frame_timeout of silence.
 
     Counters: ``datagrams`` read by poll() = ``frames`` (handed out) + ``bad`` + ``stale`` +
-    ``ignored``; ``bad`` (malformed or foreign datagrams, ``last_error`` says
-    why), ``stale`` (frame number not newer than the last one, skipped), ``resyncs`` (the
-    STALE_RESYNC-th stale frame in a row, taken: the stream went on), ``ignored`` (well-formed
+    ``ignored``; ``bad`` (malformed or foreign datagrams, ``last_error`` says why; ``foreign``: those
+    of them not from the server's stream or command endpoint, dropped unread), ``stale`` (frame number
+    not newer than the last one, skipped), ``resyncs`` (the STALE_RESYNC-th stale frame in a row,
+    taken: the stream went on), ``ignored`` (well-formed
     server messages other than frames), ``restarts`` (iteration re-connects), ``modeldef_requests``.
     """
 
@@ -163,7 +173,7 @@ class NatNetSource:
         self.descriptions: dict[int, RigidBodyDescription] = {}
         self.unknown_ids: set[int] = set()
         self.datagrams = self.frames = self.bad = self.stale = self.ignored = 0
-        self.restarts = self.resyncs = 0
+        self.restarts = self.resyncs = self.foreign = 0
         self.modeldef_requests = 0
         self.last_error: str | None = None
         self.last_frame_number: int | None = None
@@ -293,11 +303,14 @@ class NatNetSource:
             if not ready:
                 continue
             try:
-                n = sock.recv_into(buf)
+                n, addr = sock.recvfrom_into(buf)
             except (BlockingIOError, InterruptedError):
                 continue
             except OSError:
                 continue  # e.g. ECONNREFUSED reported for an earlier datagram
+            if addr[0] != self._server[0]:
+                self.foreign += 1
+                continue
             if n >= 4 and _HDR.unpack_from(buf, 0)[0] == expected:
                 return n
 
@@ -358,6 +371,7 @@ class NatNetSource:
 
     def _reset_stream_state(self) -> None:
         self.last_frame_number = None
+        self._stream_from = None  # the endpoint frames come from (locked on the first valid one)
         self._stale_run = 0
         now = time.monotonic()
         self._last_frame_t = self._last_connect = self._last_keepalive = now
@@ -381,10 +395,11 @@ class NatNetSource:
         sock = self._data
         if sock is None:
             return frames
-        recv_into, buf, waiting = sock.recv_into, self._buf, self._waiting.poll
+        recv_into, buf, waiting = sock.recvfrom_into, self._buf, self._waiting.poll
+        server_ip, command = self._server[0], self._server
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
-                n = recv_into(buf)
+                n, addr = recv_into(buf)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as e:  # e.g. an ICMP error surfacing on the socket: nothing to read
@@ -393,7 +408,17 @@ class NatNetSource:
             received = time.perf_counter()
             t = time.monotonic()
             self.datagrams += 1
-            frame = self._datagram(n, t, received)
+            frame = None
+            if addr == self._stream_from or addr == command:
+                frame = self._datagram(n, t, received)
+            elif addr[0] == server_ip and (self._stream_from is None or t - self._last_frame_t >= RELOCK_S) \
+                    and n >= 4 and (buf[0] | buf[1] << 8) == NAT_FRAMEOFDATA:
+                frame = self._datagram(n, t, received)
+                if frame is not None:
+                    self._stream_from = addr
+            else:
+                self.foreign += 1
+                self._count_bad(NatNetFormatError(f"datagram from {addr[0]}:{addr[1]}, not the server's stream"))
             if frame is not None:
                 frames.append(frame)
             if not waiting(0):  # (cheaper than the EAGAIN of one more recv, raised and caught)
@@ -499,9 +524,12 @@ class NatNetSource:
         sock = self._cmd
         while True:
             try:
-                n = sock.recv_into(self._buf)
+                n, addr = sock.recvfrom_into(self._buf)
             except (BlockingIOError, InterruptedError, OSError):
                 return
+            if addr[0] != self._server[0]:
+                self.foreign += 1
+                continue
             if n >= 4 and _HDR.unpack_from(self._buf, 0)[0] == NAT_MODELDEF:
                 self._take_model_def(n)
 

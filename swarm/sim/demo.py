@@ -3,7 +3,7 @@
 Starts `swarm sitl` with the paper's experiment triangle in wind (the packaged example
 sitl/experiment_triangle_2d.yaml, i.e. the repository's configs/sitl/, or a deployment of the user's
 own, on free UDP ports) in a child process, flies it with the daemon in this process (MAVLink over
-UDP, poses over NatNet through the motioncapture OptiTrack client), lands, writes the run directory
+UDP, poses over NatNet decoded in the daemon, the configs' `mocap.type: natnet`), lands, writes the run directory
 and its plots, and stops the SITL.
 """
 from __future__ import annotations
@@ -42,8 +42,8 @@ def free_udp_block(n: int, start: int = 24560) -> int:
 
 def on_free_ports(doc: dict) -> dict:
     """A deployment (parsed YAML) with its MAVLink ports and NatNet command + data ports moved to free
-    ones on loopback, so several SITLs (tests, demos) can run on one host: the motioncapture client
-    listens on the data port the server advertises."""
+    ones on loopback, so several SITLs (tests, demos) can run on one host: a client (the in-process
+    decoder by default, the motioncapture client) listens on the data port the server advertises."""
     doc = copy.deepcopy(doc)
     n = len(doc["vehicles"])
     base = free_udp_block(n + 2)

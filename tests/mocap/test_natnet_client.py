@@ -582,7 +582,9 @@ def _flip(pkt: bytes, rng: np.random.Generator, k: int) -> bytes:
 
 @pytest.mark.parametrize("version", ["4.1", "3.1"])
 def test_fuzz_never_raises_counts_garbage_and_keeps_the_stream(version):
-    """4000 datagrams to the data socket while the server streams: random bytes, random payloads
+    """4000 datagrams to the data socket while the server streams (from another port of the server's
+    address: once the stream is locked they are dropped as foreign; decoding junk from the stream's own
+    endpoint: test_junk_interleaved_with_frames_from_the_stream_endpoint_costs_no_frame): random bytes, random payloads
     behind a NAT_FRAMEOFDATA header, truncated frames and bit-flipped frames. Injected frames use
     frame numbers >= 2^21 so that even with one bit flipped they never pass for a server frame.
     poll() never raises, the counters add up, every truncated or random datagram is counted bad,
@@ -662,6 +664,71 @@ def test_stale_duplicate_reset_and_resync():
             assert src.stale == 4 and src.resyncs == 1
             assert src.last_timestamp == pytest.approx(0.07)
             tx.close()
+    finally:
+        srv.stop()
+
+
+def _junk(rng: np.random.Generator, j: int) -> bytes:
+    """Junk of issue 18: random bytes, a NAT_FRAMEOFDATA header with a lying length, a cut frame."""
+    kind = j % 3
+    if kind == 0:
+        return rng.bytes(int(rng.integers(0, 300)))
+    if kind == 1:
+        return struct.pack("<HH", NAT_FRAMEOFDATA, int(rng.integers(1000, 65536))) + rng.bytes(int(rng.integers(0, 60)))
+    full = _frame(1 << 22)
+    return full[: int(rng.integers(4, len(full) - 1))]
+
+
+def test_junk_interleaved_with_frames_from_the_stream_endpoint_costs_no_frame():
+    """Junk from the stream's own endpoint between every two frames: each datagram is decoded on its own,
+    so every junk datagram is counted bad and every frame behind it is decoded."""
+    srv = _bare_server()
+    rng = np.random.default_rng(18)
+    try:
+        with client(srv, up_axis="z") as src:
+            tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            got = []
+            for k in range(1, 301):
+                tx.sendto(_frame(k), (HOST, src.receive_port))
+                tx.sendto(_junk(rng, k), (HOST, src.receive_port))
+                if k % 25 == 0:
+                    time.sleep(0.01)
+                    got += [f.frame_number for f in src.poll()]
+            got += [f.frame_number for f in drain(src, 0.1)]
+            tx.close()
+        assert got == list(range(1, 301))
+        assert src.bad == 300 and src.foreign == 0
+    finally:
+        srv.stop()
+
+
+def test_frames_from_another_sender_are_foreign_until_the_stream_falls_silent():
+    """The stream is locked to the endpoint of its first valid frame: valid-looking frames from another
+    port (or host) are dropped unread while it streams; after RELOCK_S of silence a new endpoint
+    (a restarted server's socket) takes over."""
+    from swarm.mocap.natnet_client import RELOCK_S
+
+    srv = _bare_server()
+    try:
+        with client(srv, up_axis="z") as src:
+            real = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            to = (HOST, src.receive_port)
+            got = []
+            for k in range(1, 21):
+                real.sendto(_frame(k), to)
+                other.sendto(_frame(1000 + k), to)
+                time.sleep(0.005)
+                got += [f.frame_number for f in src.poll()]
+            assert got == list(range(1, 21)) and src.foreign == 20
+            time.sleep(RELOCK_S + 0.1)
+            other.sendto(_frame(2000), to)
+            real.sendto(_frame(21), to)
+            time.sleep(0.02)
+            assert [f.frame_number for f in src.poll()] == [2000]
+            assert src.foreign == 21
+            real.close()
+            other.close()
     finally:
         srv.stop()
 

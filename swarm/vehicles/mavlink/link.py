@@ -4,11 +4,26 @@ the commands the daemon sends (MAVLink 2, ArduCopter conventions).
 I/O only: no flight logic here.  Every message in and out goes to an optional tlog writer (8-byte
 big-endian microsecond timestamp + the raw packet, the format pymavlink's mavlogdump.py reads).
 Malformed input is counted and dropped; a link never raises on what the network sends.
+
+Over UDP each datagram is parsed on its own (`framing.parse_datagram`: a frame never spans datagrams,
+junk costs only its own bytes) and only datagrams from the vehicle's endpoint are read: ``udpout`` the
+configured address and port; ``udpin`` / ``udpbcast`` the first address whose datagram held a valid
+frame from the vehicle's sysid (junk cannot claim the link).  Datagrams from anywhere else are counted
+in ``stats["foreign"]`` and dropped.  A vehicle (or a bridge) that comes back from another source port:
+on ``udpout`` it is never heard (the address is the configuration's; the link-lost failsafe acts, and
+``foreign`` with `VehicleLink.last_foreign` names the new sender); on ``udpin`` the link moves to the new
+address once the old one has been silent for RELOCK_S and the new one sends a valid frame of the
+vehicle's sysid (``stats["relocks"]``; with signing, a valid signature too).  Serial and TCP links are
+streams: `framing.StreamFramer`, where a corrupt run delays the next valid frame by at most its own
+claimed length.  Counters: ``bad`` (datagrams or reads holding junk), ``junk_bytes``, ``foreign``,
+``relocks``, ``other_sysid``.
 """
 from __future__ import annotations
 
+import errno
 import math
 import os
+import socket
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -22,7 +37,11 @@ mavlink = mavutil.mavlink
 
 from swarm.vehicles.mavlink.ardupilot import (  # noqa: E402,F401 (re-exported)
     COPTER_MODES, FORCE_CODE, MASK_POSITION_YAW, MASK_VELOCITY_YAW, MODE_NAMES)
+from swarm.vehicles.mavlink.framing import StreamFramer, parse_datagram  # noqa: E402
 
+#: s of silence from a udpin vehicle's address before another address may take the link over
+RELOCK_S = 3.0
+UDP_MAX = 65535
 
 
 @dataclass
@@ -61,7 +80,10 @@ class VehicleLink:
         self.tlog = tlog
         self.on_message = on_message
         self.state = VehicleState()
-        self.stats = dict(rx=0, tx=0, tx_err=0, tx_drop=0, bad=0, other_sysid=0)
+        self.stats = dict(rx=0, tx=0, tx_err=0, tx_drop=0, bad=0, other_sysid=0, foreign=0, junk_bytes=0, relocks=0)
+        self.last_foreign: tuple[str, int] | None = None  # the last address a datagram was dropped from
+        self.peer: tuple[str, int] | None = None  # UDP: the vehicle's address (None: not heard yet, udpin)
+        self._peer_t = -math.inf
         kw = dict(source_system=gcs_sysid, source_component=gcs_compid, dialect="ardupilotmega", autoreconnect=True)
         if baud is not None:
             kw["baud"] = baud
@@ -75,6 +97,16 @@ class VehicleLink:
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.conn.mav.set_send_callback(self._sent)
+        self._udp = isinstance(self.conn, mavutil.mavudp)
+        self._framer = None if self._udp else StreamFramer(self.conn.mav)
+        if self._udp and not self.conn.udp_server and not self.conn.broadcast:
+            host, port = self.conn.destination_addr
+            try:
+                self.peer = (socket.gethostbyname(host), int(port))
+            except OSError as exc:
+                from swarm.errors import UserError
+
+                raise UserError(f"vehicle {name}: cannot resolve {host}: {exc}") from None
 
     # -- I/O ------------------------------------------------------------------------------
     def fileno(self) -> int | None:
@@ -93,19 +125,81 @@ class VehicleLink:
 
     def poll(self, now: float | None = None, limit: int = 500) -> int:
         """Read what has arrived (non-blocking); returns the number of messages handled."""
-        count = 0
         now = time.monotonic() if now is None else now
+        if self._udp:
+            return self._poll_udp(now, limit)
+        count = 0
         for _ in range(limit):
             try:
-                msg = self.conn.recv_msg()
-            except Exception:  # noqa: BLE001 - malformed bytes never stop the ground station
+                data = self.conn.recv(4096)
+            except Exception:  # noqa: BLE001 - a failing port never stops the ground station
                 self.stats["bad"] += 1
-                continue
-            if msg is None:
                 break
-            count += 1
-            self._handle(msg, now)
+            if not data:
+                break
+            junk0 = self._framer.junk
+            for msg in self._framer.feed(data if isinstance(data, (bytes, bytearray)) else data.encode("latin-1")):
+                count += 1
+                self._handle(msg, now)
+            if self._framer.junk != junk0:
+                self.stats["bad"] += 1
+                self.stats["junk_bytes"] += self._framer.junk - junk0
         return count
+
+    def _poll_udp(self, now: float, limit: int) -> int:
+        """Datagrams from the vehicle's endpoint, each parsed on its own (see the module docstring)."""
+        count = 0
+        conn, stats, mav = self.conn, self.stats, self.conn.mav
+        recvfrom = conn.port.recvfrom
+        for _ in range(limit):
+            try:
+                data, addr = recvfrom(UDP_MAX)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as e:
+                if e.errno == errno.ECONNREFUSED:  # an ICMP error for an earlier send: nothing to read
+                    continue
+                break
+            addr = addr[:2]
+            if addr != self.peer and not self._may_take(addr, now):
+                stats["foreign"] += 1
+                self.last_foreign = addr
+                continue
+            msgs, junk = parse_datagram(mav, data)
+            if self.peer != addr:
+                if not any(m.get_srcSystem() == self.sysid for m in msgs):
+                    stats["foreign"] += 1
+                    self.last_foreign = addr
+                    continue
+                self._take_peer(addr)
+            self._peer_t = now
+            if conn.udp_server:
+                conn.clients_last_alive[addr] = time.time()
+            if junk or not msgs:
+                stats["bad"] += 1
+                stats["junk_bytes"] += junk
+            for msg in msgs:
+                count += 1
+                self._handle(msg, now)
+        return count
+
+    def _may_take(self, addr, now: float) -> bool:
+        """Whether a datagram from ``addr`` may claim the link (udpin/udpbcast: none yet, or silence)."""
+        conn = self.conn
+        if not (conn.udp_server or conn.broadcast):
+            return False  # udpout: the configured address only
+        return self.peer is None or now - self._peer_t >= RELOCK_S
+
+    def _take_peer(self, addr) -> None:
+        conn = self.conn
+        if self.peer is not None:
+            self.stats["relocks"] += 1
+        self.peer = addr
+        if conn.udp_server:
+            conn.clients = {addr}
+            conn.clients_last_alive = {addr: time.time()}
+        elif conn.broadcast:
+            conn.last_address = addr
 
     def _handle(self, msg, now: float) -> None:
         if msg.get_msgId() < 0:
