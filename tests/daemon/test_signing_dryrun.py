@@ -28,7 +28,10 @@ def test_dry_run_arms_nothing_sends_no_command_and_records_what_it_would_send(tm
     for a in tr.names:  # the SITL's truth: never armed, never left STABILIZE, never left the floor
         assert not tr.ever_armed(a) and set(tr.mode[a]) == {"STABILIZE"} and tr.pos[a][:, 2].max() < 0.01, a
     ts = f.ts()
-    assert s["formation_frames"] > 400 and len(ts["t"]) == s["formation_frames"]
+    # the law ran on the frame stream through the 5 s (120 Hz: 600 frames; at least half reach the law
+    # even on a busy 2-core machine, where frames bunch and the law takes the newest: 381-394 seen at load
+    # 3.5; the exact accounting, received - skipped, is test_e2e_flights'), every step recorded
+    assert s["formation_frames"] >= 0.5 * 120 * 5.0 and len(ts["t"]) == s["formation_frames"]
     sp3 = np.stack([ts[f"sp_3_{c}"] for c in "ned"], axis=1)
     sp1 = np.stack([ts[f"sp_1_{c}"] for c in "ned"], axis=1)
     # the follower's would-be command: the law from the floor poses (a 2.6 m error norm), clipped
