@@ -230,9 +230,13 @@ def count_sent(sw, msg_id: int, t0: float, t1: float) -> int:
 def assert_all_received(g, sw, name: str) -> None:
     """Every message of this type the vehicle sent reached the ground station (loopback UDP)."""
     g.pump(0.05)
-    sent = len(sent_times(sw, getattr(M, f"MAVLINK_MSG_ID_{name}")))
+    msg_id = getattr(M, f"MAVLINK_MSG_ID_{name}")
+    # the SITL runs on in its thread: a message can be on the wire before the count of sent ones sees it,
+    # so the received count is bracketed by the sent count before and after it (one in flight at most)
+    sent0 = len(sent_times(sw, msg_id))
     got = len(g.msgs(name))
-    assert sent - 1 <= got <= sent, (name, sent, got)
+    sent1 = len(sent_times(sw, msg_id))
+    assert sent0 - 1 <= got <= sent1 + 1, (name, sent0, got, sent1)
 
 
 def test_default_telemetry_rates(one):
