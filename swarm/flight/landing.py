@@ -5,6 +5,8 @@ import math
 import time
 from typing import Callable, Sequence
 
+from swarm.flight.failsafes import Abort
+from swarm.flight.phases import Phase
 from swarm.vehicles.base import Fleet
 
 
@@ -44,8 +46,6 @@ class Landing:
         should be landing by its own GCS failsafe), and the wait lasts until it reports disarmed or
         flight.land_timeout passes.  If the event loop itself fails while landing (a bug in the
         frame path), landing continues on the links alone."""
-        from swarm.flight.phases import Phase
-
         if self.dry_run or not self.vehicles:
             return
         fl = self.fleet
@@ -110,8 +110,6 @@ class Landing:
 
     def _land_pump(self, timeout: float) -> None:
         """The event loop while landing; if it raises (a bug in the frame path), the links alone."""
-        from swarm.flight.failsafes import Abort
-
         try:
             self._landing_pump(timeout)
         except (KeyboardInterrupt, Abort):

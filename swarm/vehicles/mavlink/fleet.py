@@ -44,6 +44,7 @@ class MavlinkFleet(ned.LocalNedFrames, Fleet):
                  signing_key: bytes | None = None):
         super().__init__(names)
         self._cfg = [endpoints[a] for a in self.names]
+        self._index = {a: k for k, a in enumerate(self.names)}  # link name -> vehicle index
         self._gcs = (int(gcs_sysid), int(gcs_compid))
         self._key = signing_key
         self.links: list[VehicleLink] = []
@@ -97,7 +98,7 @@ class MavlinkFleet(ned.LocalNedFrames, Fleet):
         ev = self._on_event
         if kind == "SYSTEM_TIME":
             if self._on_time is not None:
-                self._on_time(self.names.index(link.name), msg.time_unix_usec * 1e-6, msg.time_boot_ms * 1e-3,
+                self._on_time(self._index[link.name], msg.time_unix_usec * 1e-6, msg.time_boot_ms * 1e-3,
                               time.monotonic())
         elif kind == "COMMAND_ACK":
             if ev is not None:
@@ -107,7 +108,7 @@ class MavlinkFleet(ned.LocalNedFrames, Fleet):
             if ev is not None:
                 ev("statustext", link.name, text.rstrip(chr(0)))
         elif kind == "HEARTBEAT" and msg.get_srcSystem() == link.sysid:
-            k = self.names.index(link.name)
+            k = self._index[link.name]
             prev = self._last_mode[k]
             mode = (int(msg.custom_mode), bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED))
             if prev is not None and prev != mode and ev is not None:
